@@ -1,0 +1,13 @@
+"""laeo_data: LAEO environments, the HDF5 dataset format and named, reproducible datasets."""
+
+from laeo_data._gl import choose_gl_backend
+
+choose_gl_backend()  # before anything imports mujoco
+
+from laeo_data.envs import ENV_IDS, register_envs, scripted_expert  # noqa: E402
+
+register_envs()
+
+__version__ = "0.1.0"
+
+__all__ = ["ENV_IDS", "__version__", "register_envs", "scripted_expert"]

@@ -1,0 +1,84 @@
+"""What every LAEO environment shares: the simulator-state contract and the expert protocol."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+
+class ScriptedExpert(Protocol):
+    """A hand-written controller for one task.
+
+    Call ``reset()`` after every ``env.reset`` and then ``expert(obs, info)`` each step. Experts
+    may read the simulator through the env they were built from (image observations carry no
+    positions), but never change it.
+    """
+
+    def reset(self) -> None: ...
+
+    def __call__(self, obs: Any, info: dict[str, Any]) -> np.ndarray: ...
+
+
+class LAEOEnv(gym.Env):
+    """Base class of every registered ``LAEO/...`` environment.
+
+    Subclasses keep the Gymnasium contract (``reset(seed=, options=)``, ``info["is_success"]``
+    at reset and every step, ``terminated`` always False: success never ends an episode) and add
+    three things datasets need: the simulator state (``sim_state`` / ``set_sim_state``), the
+    low-dimensional state vector (``state``), and a scripted expert (``scripted_expert``).
+    The reward is the oracle success flag as a float; LAEO and the example-based baselines never
+    train on it.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    #: Dimension of ``state()`` (the observation of the state variant of the task).
+    state_dim: int
+
+    def sim_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of MuJoCo ``qpos`` and ``qvel``: enough to re-render the scene later."""
+        raise NotImplementedError
+
+    def set_sim_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Restore ``qpos``/``qvel`` and recompute derived quantities (``mj_forward``)."""
+        raise NotImplementedError
+
+    def state(self) -> np.ndarray:
+        """The low-dimensional float32 state vector of the current step."""
+        raise NotImplementedError
+
+    def scripted_expert(self) -> ScriptedExpert:
+        """A fresh scripted expert that solves this env's task."""
+        raise NotImplementedError
+
+
+def scripted_expert(env: gym.Env) -> ScriptedExpert:
+    """Return the scripted expert for any ``LAEO/...`` env (wrapped or not).
+
+    >>> env = gym.make("LAEO/FetchReach-v0")
+    >>> expert = scripted_expert(env)
+    >>> obs, info = env.reset(seed=0); expert.reset()
+    >>> obs, reward, terminated, truncated, info = env.step(expert(obs, info))
+    """
+    base = env.unwrapped
+    if not isinstance(base, LAEOEnv):
+        raise TypeError(
+            f"scripted_expert needs a LAEO environment, got {type(base).__name__}; "
+            "build one with gym.make('LAEO/...') (see laeo_data.envs.ENV_IDS)."
+        )
+    return base.scripted_expert()
+
+
+def check_action(action: Any, space: gym.spaces.Box) -> np.ndarray:
+    """Validate an action once, with an error that says what was expected."""
+    arr = np.asarray(action, dtype=np.float64)
+    if arr.shape != space.shape:
+        raise ValueError(
+            f"action has shape {arr.shape}, expected {space.shape} "
+            f"(values in [{space.low.min()}, {space.high.max()}])"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"action contains NaN or inf: {arr}")
+    return np.clip(arr, space.low, space.high)
