@@ -15,6 +15,22 @@ from typing import Any
 import numpy as np
 
 
+class DatasetError(ValueError):
+    """A dataset file or in-memory dataset is unusable; the message names the file and the fix.
+
+    A ``ValueError`` subclass, so code that caught ``ValueError`` before keeps working.
+    """
+
+    def __init__(self, problem: str, *, path: Any = None, fix: str | None = None) -> None:
+        self.problem = problem
+        self.path = None if path is None else str(path)
+        self.fix = fix
+        message = problem if self.path is None else f"{self.path}: {problem}"
+        if fix:
+            message += f". Fix: {fix}"
+        super().__init__(message)
+
+
 @dataclass
 class Split:
     """Trajectories of one split (``train`` or ``val``)."""
@@ -38,7 +54,7 @@ class Split:
 
     @property
     def num_episodes(self) -> int:
-        return int(len(self.lengths))
+        return len(self.lengths)
 
     @property
     def num_transitions(self) -> int:
@@ -56,6 +72,96 @@ class Split:
         episode_of_action = np.repeat(np.arange(self.num_episodes), self.lengths)
         return np.arange(self.num_transitions, dtype=np.int64) + episode_of_action
 
+    @property
+    def num_observations(self) -> int:
+        return int(self.num_transitions + self.num_episodes)
+
+    def episode_index(self) -> np.ndarray:
+        """(N_obs,) episode of every observation row."""
+        return np.repeat(np.arange(self.num_episodes, dtype=np.int64), self.lengths + 1)
+
+    def terminals(self) -> np.ndarray:
+        """(N_act,) D4RL-style ``terminals``: always False (success never ends an episode)."""
+        return np.zeros(self.num_transitions, dtype=bool)
+
+    def timeouts(self) -> np.ndarray:
+        """(N_act,) D4RL-style ``timeouts``: True at each episode's last action."""
+        out = np.zeros(self.num_transitions, dtype=bool)
+        last = (self.act_starts + self.lengths - 1)[self.lengths > 0]
+        out[last] = True
+        return out
+
+    def episode(self, e: int) -> dict[str, Any]:
+        """Episode ``e`` as a dict in the :func:`concat_episodes` input layout."""
+        if not 0 <= e < self.num_episodes:
+            raise IndexError(f"episode {e} out of range for {self.num_episodes} episodes")
+        o = slice(int(self.obs_starts[e]), int(self.obs_starts[e] + self.lengths[e] + 1))
+        a = slice(int(self.act_starts[e]), int(self.act_starts[e] + self.lengths[e]))
+        ep: dict[str, Any] = {
+            "observations": self.observations[o],
+            "actions": self.actions[a],
+            "success": self.success[o],
+        }
+        for key in ("images", "qpos", "qvel"):
+            value = getattr(self, key)
+            if value is not None:
+                ep[key] = np.asarray(value[o])
+        if self.reset_seeds is not None:
+            ep["reset_seed"] = self.reset_seeds[e]
+        if self.policy_params is not None:
+            ep["policy_params"] = self.policy_params[e]
+        return ep
+
+    def select_episodes(self, episodes: Any) -> Split:
+        """A new split holding the given episodes (indices or boolean mask), in that order."""
+        idx = np.asarray(episodes)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        idx = idx.astype(np.int64)
+        lengths = self.lengths[idx]
+        obs_rows = _ranges(self.obs_starts[idx], lengths + 1)
+        act_rows = _ranges(self.act_starts[idx], lengths)
+
+        def rows(a: Any, r: np.ndarray) -> Any:
+            return None if a is None else np.asarray(a[r])
+
+        return Split(
+            observations=self.observations[obs_rows],
+            actions=self.actions[act_rows],
+            success=self.success[obs_rows],
+            lengths=lengths,
+            images=rows(self.images, obs_rows),
+            qpos=rows(self.qpos, obs_rows),
+            qvel=rows(self.qvel, obs_rows),
+            reset_seeds=rows(self.reset_seeds, idx),
+            policy_params=rows(self.policy_params, idx),
+            policy_param_names=self.policy_param_names,
+        )
+
+    def summary(self) -> str:
+        """One line: episodes, transitions, episode success rate, array shapes."""
+        rate = float(self.episode_success().mean()) if self.num_episodes else float("nan")
+        parts = [
+            f"{self.num_episodes} episodes",
+            f"{self.num_transitions} transitions",
+            f"episode success {rate:.1%}",
+            f"obs {tuple(self.observations.shape[1:])}",
+            f"act {tuple(self.actions.shape[1:])}",
+        ]
+        if self.images is not None:
+            parts.append(f"images {tuple(self.images.shape[1:])} ({type(self.images).__name__})")
+        return ", ".join(parts)
+
+
+def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Concatenation of ``arange(s, s + n)`` for every (s, n), vectorised."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.cumsum(lengths) - lengths
+    return np.repeat(np.asarray(starts, dtype=np.int64) - offsets, lengths) + np.arange(total)
+
 
 @dataclass
 class SuccessExamples:
@@ -67,6 +173,9 @@ class SuccessExamples:
     # and a free-text description of how success was judged (in Dataset.metadata).
     source_episode: np.ndarray | None = None
     source_step: np.ndarray | None = None
+    # Added with the HDF5 format: "train"/"val" for examples pooled from the data, "scripted" for
+    # scripted-expert rollouts (then source_episode/step are -1), "unknown" if never recorded.
+    source_split: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.observations.shape[0])
@@ -76,14 +185,17 @@ class SuccessExamples:
         if n is None:
             return self
         if not 1 <= n <= len(self):
-            raise ValueError(f"asked for {n} success examples, the pool holds {len(self)}")
+            raise DatasetError(
+                f"asked for {n} success examples, the pool holds {len(self)}",
+                fix="ask for at most that many, or rebuild the dataset with a larger pool",
+            )
 
         def head(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a[:n]
 
         return SuccessExamples(
             head(self.observations), head(self.images), head(self.source_episode),
-            head(self.source_step),
+            head(self.source_step), head(self.source_split),
         )
 
 
@@ -115,7 +227,26 @@ class Dataset:
 
     def select_success_examples(self, n: int | None = None) -> SuccessExamples:
         """Deterministically choose ``n`` success examples (``None``: all of the pool)."""
-        return self.success_examples.take(n)
+        try:
+            return self.success_examples.take(n)
+        except DatasetError as err:
+            # Re-raise naming the file, so the message says which dataset is too small.
+            raise DatasetError(err.problem, path=self.path or self.name, fix=err.fix) from None
+
+    def summary(self) -> str:
+        """A few human-readable lines: name, env, file, splits and success examples."""
+        lines = [
+            f"dataset {self.name or '?'} v{self.metadata.get('dataset_version', '?')}"
+            f"  env {self.env_id or '(none)'} {self.env_kwargs or ''}".rstrip(),
+        ]
+        if self.path:
+            lines.append(f"  file   {self.path}")
+        lines.append(f"  train  {self.train.summary()}")
+        lines.append(f"  val    {self.val.summary()}")
+        ex = self.success_examples
+        extra = f", images {tuple(ex.images.shape[1:])}" if ex.images is not None else ""
+        lines.append(f"  success examples  {len(ex)}{extra}")
+        return "\n".join(lines)
 
     def recover_env(self, **overrides: Any):
         """Rebuild the exact environment the data came from (stored id + kwargs)."""
@@ -168,4 +299,34 @@ def concat_episodes(episodes: Sequence[dict[str, np.ndarray]]) -> Split:
         qvel=cat("qvel", np.float64),
         reset_seeds=stack("reset_seed", np.int64),
         policy_params=stack("policy_params", np.float64),
+    )
+
+
+def merge_splits(splits: Sequence[Split]) -> Split:
+    """Concatenate splits (e.g. collection shards) episode-wise into one split."""
+    if not splits:
+        raise ValueError("no splits given")
+
+    def cat(key: str) -> np.ndarray | None:
+        values = [getattr(s, key) for s in splits]
+        if all(v is None for v in values):
+            return None
+        if any(v is None for v in values):
+            raise ValueError(f"field {key!r} is present in some splits and missing in others")
+        return np.concatenate([np.asarray(v) for v in values])
+
+    names = {s.policy_param_names for s in splits}
+    if len(names) > 1:
+        raise ValueError(f"splits disagree on policy_param_names: {sorted(names)}")
+    return Split(
+        observations=cat("observations"),
+        actions=cat("actions"),
+        success=cat("success"),
+        lengths=cat("lengths"),
+        images=cat("images"),
+        qpos=cat("qpos"),
+        qvel=cat("qvel"),
+        reset_seeds=cat("reset_seeds"),
+        policy_params=cat("policy_params"),
+        policy_param_names=splits[0].policy_param_names,
     )

@@ -1,0 +1,342 @@
+"""Reproducible data collection: noisy scripted experts, sharded over worker processes.
+
+Every episode ``i`` of a recipe draws its reset seed, its policy parameters and its action noise
+from ``SeedSequence([recipe_seed, i])``, so the data do not depend on how episodes are split over
+workers, and an interrupted build resumes from the shards already on disk.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import tempfile
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from laeo_data.dataset import Split, SuccessExamples
+
+#: Per-episode policy parameters recorded in every dataset (in this order).
+POLICY_PARAM_NAMES: tuple[str, ...] = ("gaussian_std", "random_action_prob", "noise_correlation")
+
+
+@dataclass(frozen=True)
+class NoiseSchedule:
+    """Ranges from which each episode draws its noise level, uniformly and independently.
+
+    One dataset so holds behaviour of many skill levels, as the paper's rolled-out training
+    checkpoints did: ``gaussian_std`` is the std of noise added to the expert action,
+    ``random_action_prob`` the chance that a step's action is uniform random instead, and
+    ``noise_correlation`` the AR(1) coefficient of the Gaussian noise (correlated noise makes the
+    arm drift away for several steps, as an undertrained policy does).
+    """
+
+    gaussian_std: tuple[float, float] = (0.0, 0.0)
+    random_action_prob: tuple[float, float] = (0.0, 0.0)
+    noise_correlation: tuple[float, float] = (0.0, 0.0)
+
+    @classmethod
+    def from_dict(cls, spec: dict[str, Sequence[float]]) -> NoiseSchedule:
+        unknown = set(spec) - set(POLICY_PARAM_NAMES)
+        if unknown:
+            raise ValueError(
+                f"unknown noise parameters {sorted(unknown)}; known: {list(POLICY_PARAM_NAMES)}"
+            )
+        ranges = {}
+        for key, value in spec.items():
+            lo, hi = (float(v) for v in value)
+            if not 0.0 <= lo <= hi:
+                raise ValueError(f"noise range {key}={value} must satisfy 0 <= low <= high")
+            ranges[key] = (lo, hi)
+        if ranges.get("noise_correlation", (0, 0))[1] >= 1.0:
+            raise ValueError("noise_correlation must stay below 1")
+        return cls(**ranges)
+
+    def draw(self, rng: np.random.Generator) -> np.ndarray:
+        """One episode's parameters, ordered as :data:`POLICY_PARAM_NAMES`."""
+        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
+        return np.array([rng.uniform(lo, hi) for lo, hi in ranges], dtype=np.float64)
+
+
+def episode_streams(seed: int, episode: int) -> tuple[int, np.random.Generator]:
+    """The reset seed and the policy RNG of one episode of a recipe seeded ``seed``."""
+    seq = np.random.SeedSequence([seed, episode])
+    reset_seed = int(seq.generate_state(1, dtype=np.uint32)[0])
+    return reset_seed, np.random.default_rng(seq.spawn(1)[0])
+
+
+def rollout(
+    env: Any,
+    reset_seed: int,
+    params: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    stop_after_success: int | None = None,
+) -> dict[str, np.ndarray]:
+    """Run one episode of the env's scripted expert with the given noise parameters.
+
+    Returns per-episode arrays: ``observations`` (state vectors, T+1), ``actions`` (T),
+    ``success`` (T+1), ``qpos``/``qvel`` (T+1). ``stop_after_success=k`` ends the episode k steps
+    after the first success (used for success-example rollouts only).
+    """
+    from laeo_data.envs import scripted_expert
+
+    base = env.unwrapped
+    gaussian_std, random_prob, rho = (float(p) for p in params)
+    expert = scripted_expert(env)
+    obs, info = env.reset(seed=reset_seed)
+    expert.reset()
+    low, high = env.action_space.low, env.action_space.high
+    noise = np.zeros(env.action_space.shape)
+    states, actions, success, qposes, qvels = [], [], [], [], []
+
+    def record(info: dict[str, Any]) -> None:
+        states.append(base.state())
+        success.append(bool(info["is_success"]))
+        qpos, qvel = base.sim_state()
+        qposes.append(qpos)
+        qvels.append(qvel)
+
+    record(info)
+    first_success = 0 if success[-1] else None
+    while True:
+        action = np.asarray(expert(obs, info), dtype=np.float64)
+        # Draw every random number every step, whatever the parameters, so episodes with
+        # different noise levels consume their streams identically.
+        gauss = rng.standard_normal(action.shape)
+        uniform_action = rng.uniform(low, high)
+        take_random = rng.random() < random_prob
+        noise = rho * noise + np.sqrt(1.0 - rho**2) * gaussian_std * gauss
+        action = uniform_action if take_random else action + noise
+        action = np.clip(action, low, high).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        record(info)
+        if first_success is None and success[-1]:
+            first_success = len(actions)
+        done_early = (
+            stop_after_success is not None
+            and first_success is not None
+            and len(actions) >= first_success + stop_after_success
+        )
+        if terminated or truncated or done_early:
+            break
+    return {
+        "observations": np.asarray(states, dtype=np.float32),
+        "actions": np.asarray(actions, dtype=np.float32),
+        "success": np.asarray(success, dtype=bool),
+        "qpos": np.asarray(qposes, dtype=np.float64),
+        "qvel": np.asarray(qvels, dtype=np.float64),
+        "reset_seed": np.int64(reset_seed),
+        "policy_params": np.asarray(params, dtype=np.float64),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Sharded work: a shard is a contiguous range of episode indices, stored as one .npz file.
+
+
+@dataclass(frozen=True)
+class ShardJob:
+    """One unit of work for a worker process (picklable)."""
+
+    kind: str  # "collect" | "render"
+    env_id: str
+    env_kwargs: dict[str, Any]
+    seed: int
+    episodes: tuple[int, int]  # [start, stop)
+    noise: NoiseSchedule | None = None
+    # For "render": stored simulator states of the shard's observations.
+    qpos: np.ndarray | None = None
+    qvel: np.ndarray | None = None
+
+
+def _make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    import gymnasium as gym
+
+    import laeo_data  # noqa: F401  registers the ids in a fresh worker process
+
+    return gym.make(env_id, **env_kwargs)
+
+
+def run_collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
+    """Collect the episodes ``job.episodes`` and return them as flat arrays."""
+    env = _make_env(job.env_id, job.env_kwargs)
+    episodes = []
+    try:
+        for index in range(*job.episodes):
+            reset_seed, rng = episode_streams(job.seed, index)
+            params = job.noise.draw(rng)
+            episodes.append(rollout(env, reset_seed, params, rng))
+    finally:
+        env.close()
+    return _flatten(episodes)
+
+
+def run_render_shard(job: ShardJob) -> dict[str, np.ndarray]:
+    """Re-render stored simulator states with the job env's camera."""
+    env = _make_env(job.env_id, job.env_kwargs)
+    try:
+        images = render_states(env, job.qpos, job.qvel)
+    finally:
+        env.close()
+    return {"images": images}
+
+
+def render_states(env: Any, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """Images of stored states, as the image env would observe them."""
+    base = env.unwrapped
+    env.reset(seed=0)
+    frames = [base.render_state(qp, qv) for qp, qv in zip(qpos, qvel, strict=True)]
+    return np.asarray(frames, dtype=np.uint8)
+
+
+def _flatten(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    out = {
+        key: np.concatenate([ep[key] for ep in episodes])
+        for key in ("observations", "actions", "success", "qpos", "qvel")
+    }
+    out["lengths"] = np.array([len(ep["actions"]) for ep in episodes], dtype=np.int64)
+    out["reset_seeds"] = np.array([ep["reset_seed"] for ep in episodes], dtype=np.int64)
+    out["policy_params"] = np.stack([ep["policy_params"] for ep in episodes])
+    return out
+
+
+def _run_job(job: ShardJob) -> dict[str, np.ndarray]:
+    return run_collect_shard(job) if job.kind == "collect" else run_render_shard(job)
+
+
+def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez(handle, **arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_shard(path: Path) -> dict[str, np.ndarray] | None:
+    """A finished shard, or ``None`` if the file is missing or unreadable (then it is redone)."""
+    try:
+        with np.load(path) as data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError, EOFError):
+        return None
+
+
+def run_shards(
+    jobs: Sequence[ShardJob],
+    shard_dir: Path,
+    *,
+    workers: int | None = None,
+    desc: str = "collecting",
+    unit: str = "episode",
+    progress: bool = True,
+    work_of: Callable[[ShardJob], int] | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """Run jobs over worker processes; shards already in ``shard_dir`` are not recomputed."""
+    from tqdm.auto import tqdm
+
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    work_of = work_of or (lambda job: job.episodes[1] - job.episodes[0])
+    paths = [shard_dir / f"shard-{job.episodes[0]:08d}-{job.episodes[1]:08d}.npz" for job in jobs]
+    results: list[dict[str, np.ndarray] | None] = [load_shard(p) for p in paths]
+    todo = [i for i, r in enumerate(results) if r is None]
+    done_work = sum(work_of(jobs[i]) for i, r in enumerate(results) if r is not None)
+    total = sum(work_of(job) for job in jobs)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    bar = tqdm(total=total, initial=done_work, desc=desc, unit=unit, disable=not progress)
+    try:
+        if workers == 1:
+            for i in todo:
+                results[i] = _finish(jobs[i], _run_job(jobs[i]), paths[i], bar, work_of)
+        else:
+            # spawn, not fork: the parent may hold JAX or GL state that must not be forked.
+            with mp.get_context("spawn").Pool(workers) as pool:
+                futures = {i: pool.apply_async(_run_job, (jobs[i],)) for i in todo}
+                for i in todo:
+                    results[i] = _finish(jobs[i], futures[i].get(), paths[i], bar, work_of)
+    finally:
+        bar.close()
+    return [r for r in results if r is not None]
+
+
+def _finish(job, result, path, bar, work_of) -> dict[str, np.ndarray]:
+    _save_npz_atomic(path, result)
+    bar.update(work_of(job))
+    return result
+
+
+def shard_ranges(total: int, size: int) -> list[tuple[int, int]]:
+    """Split ``range(total)`` into contiguous ``[start, stop)`` ranges of at most ``size``."""
+    return [(start, min(start + size, total)) for start in range(0, total, size)]
+
+
+# --------------------------------------------------------------------------------------------
+# Assembling splits and success examples.
+
+
+def concat_shards(shards: Iterable[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate shard arrays in order."""
+    shards = list(shards)
+    return {key: np.concatenate([s[key] for s in shards]) for key in shards[0]}
+
+
+def split_train_val(
+    flat: dict[str, np.ndarray], val_every: int, images: np.ndarray | None = None
+) -> tuple[Split, Split]:
+    """Every ``val_every``-th episode (index ``val_every-1, 2*val_every-1, ...``) goes to val.
+
+    Interleaving keeps both splits spread over the whole noise schedule.
+    """
+    lengths = flat["lengths"]
+    n = len(lengths)
+    is_val = (np.arange(n) % val_every) == (val_every - 1) if val_every > 0 else np.zeros(n, bool)
+    obs_lengths = lengths + 1
+    obs_episode = np.repeat(np.arange(n), obs_lengths)
+    act_episode = np.repeat(np.arange(n), lengths)
+
+    def make(mask_episode: np.ndarray) -> Split:
+        obs_rows = mask_episode[obs_episode]
+        act_rows = mask_episode[act_episode]
+        return Split(
+            observations=flat["observations"][obs_rows],
+            actions=flat["actions"][act_rows],
+            success=flat["success"][obs_rows],
+            lengths=lengths[mask_episode],
+            images=None if images is None else images[obs_rows],
+            qpos=flat["qpos"][obs_rows],
+            qvel=flat["qvel"][obs_rows],
+            reset_seeds=flat["reset_seeds"][mask_episode],
+            policy_params=flat["policy_params"][mask_episode],
+            policy_param_names=POLICY_PARAM_NAMES,
+        )
+
+    return make(~is_val), make(is_val)
+
+
+def success_pool_from_split(
+    split: Split, pool_size: int, rng: np.random.Generator
+) -> tuple[SuccessExamples, np.ndarray]:
+    """Every successful observation of ``split``, shuffled, the first ``pool_size`` kept.
+
+    Returns the examples and their row indices into the split's observation arrays.
+    """
+    rows = np.flatnonzero(split.success)
+    rows = rows[rng.permutation(len(rows))][:pool_size]
+    episode = np.searchsorted(split.obs_starts, rows, side="right") - 1
+    step = rows - split.obs_starts[episode]
+    examples = SuccessExamples(
+        observations=split.observations[rows],
+        images=None if split.images is None else split.images[rows],
+        source_episode=episode.astype(np.int64),
+        source_step=step.astype(np.int64),
+    )
+    return examples, rows

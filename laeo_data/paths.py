@@ -1,0 +1,142 @@
+"""Where datasets live and how names resolve to files.
+
+Data root: ``$LAEO_DATA_DIR``, default ``~/.laeo/datasets``. Each dataset version is one file
+``<name>-v<version>.h5`` directly in the root. ``"name"`` resolves to the highest local version,
+``"name-v3"`` pins version 3, and anything that looks like a path (has a directory separator or
+an ``.h5`` suffix, or exists) is used as it is.
+
+Temporary files of writers in progress are named ``.<final name>.<pid>.<random>.tmp`` (hidden,
+no ``.h5`` suffix), so name resolution can never pick up a half-written file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+DATA_DIR_ENV = "LAEO_DATA_DIR"
+DEFAULT_DATA_DIR = "~/.laeo/datasets"
+SUFFIX = ".h5"
+
+_FILE_RE = re.compile(r"^(?P<name>[^.][^/]*?)-v(?P<version>\d+)\.h5$")
+_NAME_RE = re.compile(r"^(?P<name>.+?)(?:-v(?P<version>\d+))?$")
+
+
+def data_dir() -> Path:
+    """The data root: ``$LAEO_DATA_DIR`` or ``~/.laeo/datasets`` (not created here)."""
+    return Path(os.environ.get(DATA_DIR_ENV) or DEFAULT_DATA_DIR).expanduser()
+
+
+def file_name(name: str, version: int) -> str:
+    """``<name>-v<version>.h5``."""
+    return f"{name}-v{int(version)}{SUFFIX}"
+
+
+def dataset_path(name: str, version: int, root: str | os.PathLike[str] | None = None) -> Path:
+    """Where version ``version`` of dataset ``name`` lives (whether or not it exists)."""
+    return (Path(root) if root is not None else data_dir()) / file_name(name, version)
+
+
+def parse_name(spec: str) -> tuple[str, int | None]:
+    """``"fetch_push-v2"`` -> ``("fetch_push", 2)``; ``"fetch_push"`` -> ``("fetch_push", None)``."""
+    match = _NAME_RE.match(spec)
+    if match is None:  # pragma: no cover - the pattern matches every non-empty string
+        raise ValueError(f"not a dataset name: {spec!r}")
+    version = match.group("version")
+    return match.group("name"), (int(version) if version is not None else None)
+
+
+def looks_like_path(spec: str | os.PathLike[str]) -> bool:
+    """Whether ``spec`` should be treated as a file path rather than a dataset name."""
+    if isinstance(spec, os.PathLike):
+        return True
+    return os.sep in spec or spec.endswith(SUFFIX) or spec.startswith("~") or Path(spec).is_file()
+
+
+def local_datasets(root: str | os.PathLike[str] | None = None) -> dict[str, dict[int, Path]]:
+    """Every ``<name>-v<version>.h5`` in the data root: ``{name: {version: path}}``."""
+    root = Path(root) if root is not None else data_dir()
+    out: dict[str, dict[int, Path]] = {}
+    if not root.is_dir():
+        return out
+    for entry in root.iterdir():
+        match = _FILE_RE.match(entry.name)
+        if match and entry.is_file():
+            out.setdefault(match.group("name"), {})[int(match.group("version"))] = entry
+    return out
+
+
+def resolve(spec: str, root: str | os.PathLike[str] | None = None) -> Path | None:
+    """The local file for a dataset name (``None`` when no matching version is on disk)."""
+    name, version = parse_name(spec)
+    versions = local_datasets(root).get(name, {})
+    if not versions:
+        return None
+    if version is None:
+        return versions[max(versions)]
+    return versions.get(version)
+
+
+def temp_path_for(path: Path) -> Path:
+    """A unique temporary name in the same directory as ``path`` (same filesystem: atomic rename)."""
+    return path.parent / f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp"
+
+
+def clean_stale_temps(directory: Path) -> list[Path]:
+    """Remove temp files left by writers that were killed (their process no longer exists)."""
+    removed = []
+    if not directory.is_dir():
+        return removed
+    for entry in directory.glob(".*.tmp"):
+        parts = entry.name.rsplit(".", 3)  # ['.name.h5', pid, random, 'tmp']
+        if len(parts) != 4 or not parts[1].isdigit():
+            continue
+        pid = int(parts[1])
+        if pid == os.getpid() or _pid_alive(pid):
+            continue
+        with contextlib.suppress(OSError):
+            entry.unlink()
+            removed.append(entry)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def file_lock(path: Path) -> Iterator[None]:
+    """Exclusive advisory lock on ``<path>.lock`` (fcntl), held for the ``with`` block.
+
+    Serialises the final rename of concurrent writers of one file (and creation of caches), so
+    two processes never interleave; each still writes its own temp file, so neither can corrupt
+    the other.
+    """
+    lock_path = path.parent / f".{path.name}.lock"
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def fsync_dir(directory: Path) -> None:
+    """fsync a directory so a rename inside it survives a crash."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)

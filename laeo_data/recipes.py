@@ -1,0 +1,319 @@
+"""Named datasets: declarative recipes in ``datasets/`` and reproducible builds.
+
+A recipe file ``datasets/<name>.json`` defines one named dataset and, optionally, a ``small``
+variant (``<name>_small``) used by the tests and the quickstart. Two kinds exist:
+
+* ``collect``: roll out the task's scripted expert with per-episode noise from a schedule;
+* ``render``: take the trajectories of another (state) recipe and re-render their stored
+  simulator states with an image env's camera, so both hold the same episodes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import importlib.metadata
+import json
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from laeo_data import collect
+from laeo_data.dataset import Split, SuccessExamples
+
+SMALL_SUFFIX = "_small"
+
+
+def recipe_dir() -> Path:
+    """Where the recipe files are: the repository's ``datasets/`` or the packaged copy."""
+    checkout = Path(__file__).resolve().parents[1]
+    if (checkout / "pyproject.toml").is_file() and (checkout / "datasets").is_dir():
+        return checkout / "datasets"  # a source checkout (editable install)
+    import importlib.resources
+
+    return Path(str(importlib.resources.files("laeo_data.recipe_files")))
+
+
+@dataclass(frozen=True)
+class SuccessExampleSpec:
+    """Where a recipe's success examples come from."""
+
+    source: str = "dataset"  # "dataset": successful states of the train split; "expert"
+    pool: int = 500  # how many to keep (the paper's default use is 200)
+    settle_steps: int = 5  # expert rollouts: steps run past the first success
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One named dataset, as declared in ``datasets/<name>.json``."""
+
+    name: str
+    version: int
+    kind: str  # "collect" | "render"
+    env_id: str
+    description: str = ""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    episodes: int = 0
+    seed: int = 0
+    val_every: int = 10
+    noise: dict[str, list[float]] = field(default_factory=dict)
+    success_examples: SuccessExampleSpec = field(default_factory=SuccessExampleSpec)
+    success_band: tuple[float, float] | None = None
+    render_from: str | None = None  # kind "render": the state recipe whose episodes to render
+    shard_episodes: int = 50
+    calibration: str = ""
+    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def file_name(self) -> str:
+        return f"{self.name}-v{self.version}.h5"
+
+    def to_json(self) -> dict[str, Any]:
+        """The recipe as recorded in the dataset's metadata."""
+        return {**self.raw, "name": self.name, "version": self.version}
+
+
+def _parse(raw: dict[str, Any], source: Path) -> Recipe:
+    known = {f for f in Recipe.__dataclass_fields__ if f != "raw"} | {"small", "$comment"}
+    unknown = set(raw) - known
+    if unknown:
+        raise ValueError(f"{source}: unknown recipe keys {sorted(unknown)}; known: {sorted(known)}")
+    fields = {k: v for k, v in raw.items() if k in Recipe.__dataclass_fields__}
+    fields["success_examples"] = SuccessExampleSpec(**raw.get("success_examples", {}))
+    if raw.get("success_band") is not None:
+        fields["success_band"] = tuple(raw["success_band"])
+    recipe = Recipe(**fields, raw=raw)
+    if recipe.kind not in ("collect", "render"):
+        raise ValueError(f"{source}: kind must be 'collect' or 'render', got {recipe.kind!r}")
+    if recipe.kind == "render" and not recipe.render_from:
+        raise ValueError(f"{source}: a 'render' recipe needs 'render_from'")
+    collect.NoiseSchedule.from_dict(recipe.noise)  # validate early
+    return recipe
+
+
+def _load_all() -> dict[str, Recipe]:
+    recipes: dict[str, Recipe] = {}
+    for path in sorted(recipe_dir().glob("*.json")):
+        raw = json.loads(path.read_text())
+        base = _parse({k: v for k, v in raw.items() if k != "small"}, path)
+        recipes[base.name] = base
+        if "small" in raw:
+            small_raw = {k: v for k, v in raw.items() if k != "small"} | raw["small"]
+            small_raw["name"] = base.name + SMALL_SUFFIX
+            if base.render_from and "render_from" not in raw["small"]:
+                small_raw["render_from"] = base.render_from + SMALL_SUFFIX
+            small = _parse(small_raw, path)
+            recipes[small.name] = small
+    return recipes
+
+
+def known_names() -> list[str]:
+    """Every dataset name that has a recipe (paper scale and ``_small`` variants)."""
+    return sorted(_load_all())
+
+
+def get_recipe(name: str) -> Recipe:
+    """The recipe called ``name``; unknown names raise an error that lists the known ones."""
+    recipes = _load_all()
+    if name not in recipes:
+        raise KeyError(
+            f"no dataset recipe named {name!r}. Known datasets: {', '.join(sorted(recipes))}"
+        )
+    return recipes[name]
+
+
+def data_root() -> Path:
+    """``$LAEO_DATA_DIR``, default ``~/.laeo/datasets``."""
+    return Path(os.environ.get("LAEO_DATA_DIR", "~/.laeo/datasets")).expanduser()
+
+
+@contextlib.contextmanager
+def _build_lock(path: Path) -> Iterator[None]:
+    """Serialise builds of one dataset version across processes (a second build waits)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def build(
+    name: str,
+    *,
+    workers: int | None = None,
+    root: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    force: bool = False,
+    check_band: bool = True,
+) -> Path:
+    """Build the named dataset (if not already built) and return its path.
+
+    Finished shards of an interrupted build are reused; the final file appears atomically.
+    """
+    from laeo_data import format as fmt
+
+    recipe = get_recipe(name)
+    root = Path(root) if root is not None else data_root()
+    target = root / recipe.file_name
+    with _build_lock(root / ".locks" / f"{recipe.file_name}.lock"):
+        if target.exists() and not force:
+            return target
+        started = time.time()
+        shard_dir = root / ".shards" / recipe.file_name
+        if recipe.kind == "collect":
+            train, val, examples, judged = _build_collect(recipe, shard_dir, workers, progress)
+        else:
+            train, val, examples, judged = _build_render(recipe, shard_dir, workers, progress)
+        rate = _episode_success_rate(train, val)
+        metadata = {
+            "dataset_name": recipe.name,
+            "dataset_version": recipe.version,
+            "env_id": recipe.env_id,
+            "env_kwargs": recipe.env_kwargs,
+            "recipe": recipe.to_json(),
+            "success_rate": rate,
+            "success_examples_judged_by": judged,
+            "build_seconds": round(time.time() - started, 3),
+            "package_versions": package_versions(),
+        }
+        if check_band and recipe.success_band is not None:
+            lo, hi = recipe.success_band
+            if not lo <= rate <= hi:
+                raise RuntimeError(
+                    f"{recipe.name}: measured success rate {rate:.3f} is outside the recipe's "
+                    f"band [{lo}, {hi}]; recalibrate the noise schedule in "
+                    f"{recipe_dir() / (recipe.name.removesuffix(SMALL_SUFFIX) + '.json')}"
+                )
+        fmt.write_dataset(target, train=train, val=val, success_examples=examples, metadata=metadata)
+        _remove_tree(shard_dir)
+        return target
+
+
+def _episode_success_rate(*splits: Split) -> float:
+    flags = np.concatenate([s.episode_success() for s in splits])
+    return float(flags.mean()) if len(flags) else 0.0
+
+
+def _collect_jobs(recipe: Recipe, episodes: int, seed: int) -> list[collect.ShardJob]:
+    noise = collect.NoiseSchedule.from_dict(recipe.noise)
+    return [
+        collect.ShardJob("collect", recipe.env_id, recipe.env_kwargs, seed, rng_range, noise)
+        for rng_range in collect.shard_ranges(episodes, recipe.shard_episodes)
+    ]
+
+
+def _build_collect(recipe: Recipe, shard_dir: Path, workers, progress):
+    shards = collect.run_shards(
+        _collect_jobs(recipe, recipe.episodes, recipe.seed), shard_dir / "episodes",
+        workers=workers, desc=f"{recipe.name}: episodes", progress=progress,
+    )
+    flat = collect.concat_shards(shards)
+    train, val = collect.split_train_val(flat, recipe.val_every)
+    spec = recipe.success_examples
+    rng = np.random.default_rng(np.random.SeedSequence([recipe.seed, 0x5EED]))
+    if spec.source == "dataset":
+        examples, _ = collect.success_pool_from_split(train, spec.pool, rng)
+        judged = (
+            "every successful observation of the train split (the env's oracle success rule), "
+            "shuffled with the dataset seed"
+        )
+        if len(examples) == 0:
+            raise RuntimeError(f"{recipe.name}: the train split holds no successful state")
+    elif spec.source == "expert":
+        examples = _expert_examples(recipe, spec, shard_dir, workers, progress)
+        judged = (
+            "last successful state of noise-free scripted-expert rollouts "
+            f"({spec.settle_steps} steps past the first success)"
+        )
+    else:
+        raise ValueError(f"{recipe.name}: success_examples.source must be 'dataset' or 'expert'")
+    return train, val, examples, judged
+
+
+def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, shard_dir, workers, progress):
+    # A separate seed stream, so examples never coincide with dataset episodes.
+    expert_recipe = replace(recipe, noise={}, seed=recipe.seed + 1_000_003)
+    jobs = [
+        replace(job, kind="collect")
+        for job in _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
+    ]
+    shards = collect.run_shards(
+        jobs, shard_dir / "expert", workers=workers, desc=f"{recipe.name}: success examples",
+        progress=progress,
+    )
+    flat = collect.concat_shards(shards)
+    lengths = flat["lengths"]
+    obs_starts = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
+    rows = []
+    for start, length in zip(obs_starts, lengths, strict=True):
+        ok = np.flatnonzero(flat["success"][start : start + length + 1])
+        if len(ok):
+            rows.append(start + ok[-1])
+    if len(rows) < spec.pool * 0.9:
+        raise RuntimeError(
+            f"{recipe.name}: the scripted expert succeeded in only {len(rows)}/{spec.pool} rollouts"
+        )
+    rows = np.asarray(rows)
+    return SuccessExamples(
+        observations=flat["observations"][rows],
+        source_episode=np.full(len(rows), -1, dtype=np.int64),
+        source_step=np.full(len(rows), -1, dtype=np.int64),
+    )
+
+
+def _build_render(recipe: Recipe, shard_dir: Path, workers, progress):
+    """Collect the source recipe's episodes (a prefix of the same seeded stream) and render them."""
+    source = get_recipe(recipe.render_from)
+    if source.kind != "collect":
+        raise ValueError(f"{recipe.name}: render_from must name a 'collect' recipe")
+    episodes = recipe.episodes or source.episodes
+    source = replace(source, episodes=episodes, shard_episodes=recipe.shard_episodes)
+    train, val, examples, judged = _build_collect(source, shard_dir, workers, progress)
+    splits = {}
+    for split_name, split in (("train", train), ("val", val)):
+        images = _render(recipe, split, shard_dir / f"render-{split_name}", workers, progress)
+        splits[split_name] = replace(split, images=images)
+    if source.success_examples.source != "dataset":
+        raise ValueError(f"{recipe.name}: image recipes need success examples from the dataset")
+    rows = train.obs_starts[examples.source_episode] + examples.source_step
+    examples = replace(examples, images=splits["train"].images[rows])
+    return splits["train"], splits["val"], examples, judged + "; images re-rendered"
+
+
+def _render(recipe: Recipe, split: Split, shard_dir: Path, workers, progress) -> np.ndarray:
+    frames_per_shard = recipe.shard_episodes * 51
+    ranges = collect.shard_ranges(len(split.observations), frames_per_shard)
+    jobs = [
+        collect.ShardJob(
+            "render", recipe.env_id, recipe.env_kwargs, recipe.seed, (lo, hi),
+            qpos=split.qpos[lo:hi], qvel=split.qvel[lo:hi],
+        )
+        for lo, hi in ranges
+    ]
+    shards = collect.run_shards(
+        jobs, shard_dir, workers=workers, desc=f"{recipe.name}: rendering", unit="frame",
+        progress=progress,
+    )
+    return np.concatenate([s["images"] for s in shards])
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that determine the data."""
+    out = {}
+    for dist in ("laeo", "numpy", "mujoco", "gymnasium", "gymnasium-robotics", "metaworld", "h5py"):
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+            out[dist] = importlib.metadata.version(dist)
+    return out
+
+
+def _remove_tree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
