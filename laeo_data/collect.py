@@ -10,7 +10,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import tempfile
-from collections.abc import Callable, Iterable, Sequence
+import zipfile
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -147,11 +148,16 @@ class ShardJob:
     env_id: str
     env_kwargs: dict[str, Any]
     seed: int
-    episodes: tuple[int, int]  # [start, stop)
+    span: tuple[int, int]  # [start, stop): episode indices ("collect") or frame rows ("render")
     noise: NoiseSchedule | None = None
     # For "render": stored simulator states of the shard's observations.
     qpos: np.ndarray | None = None
     qvel: np.ndarray | None = None
+
+    @property
+    def size(self) -> int:
+        """Units of work: episodes to collect or frames to render."""
+        return self.span[1] - self.span[0]
 
 
 def _make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
@@ -163,11 +169,11 @@ def _make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
 
 
 def run_collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
-    """Collect the episodes ``job.episodes`` and return them as flat arrays."""
+    """Collect the episodes ``job.span`` and return them as flat arrays."""
     env = _make_env(job.env_id, job.env_kwargs)
     episodes = []
     try:
-        for index in range(*job.episodes):
+        for index in range(*job.span):
             reset_seed, rng = episode_streams(job.seed, index)
             params = job.noise.draw(rng)
             episodes.append(rollout(env, reset_seed, params, rng))
@@ -205,7 +211,8 @@ def _flatten(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return out
 
 
-def _run_job(job: ShardJob) -> dict[str, np.ndarray]:
+def run_job(job: ShardJob) -> dict[str, np.ndarray]:
+    """Run one shard job in this process."""
     return run_collect_shard(job) if job.kind == "collect" else run_render_shard(job)
 
 
@@ -227,7 +234,7 @@ def load_shard(path: Path) -> dict[str, np.ndarray] | None:
     try:
         with np.load(path) as data:
             return {key: data[key] for key in data.files}
-    except (OSError, ValueError, EOFError):
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
         return None
 
 
@@ -239,39 +246,62 @@ def run_shards(
     desc: str = "collecting",
     unit: str = "episode",
     progress: bool = True,
-    work_of: Callable[[ShardJob], int] | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> list[dict[str, np.ndarray]]:
-    """Run jobs over worker processes; shards already in ``shard_dir`` are not recomputed."""
+    """Run jobs over worker processes; shards already in ``shard_dir`` are not recomputed.
+
+    ``backend="local"`` uses a process pool on this machine (``workers`` processes, default all
+    cores); ``backend="ray"`` runs each shard as a Ray task (see :mod:`laeo_data.ray_backend`).
+    Each finished shard is saved atomically by the driver as soon as it arrives.
+    """
     from tqdm.auto import tqdm
 
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; choose 'local' or 'ray'")
     shard_dir.mkdir(parents=True, exist_ok=True)
-    work_of = work_of or (lambda job: job.episodes[1] - job.episodes[0])
-    paths = [shard_dir / f"shard-{job.episodes[0]:08d}-{job.episodes[1]:08d}.npz" for job in jobs]
+    paths = [shard_dir / f"shard-{job.span[0]:08d}-{job.span[1]:08d}.npz" for job in jobs]
     results: list[dict[str, np.ndarray] | None] = [load_shard(p) for p in paths]
     todo = [i for i, r in enumerate(results) if r is None]
-    done_work = sum(work_of(jobs[i]) for i, r in enumerate(results) if r is not None)
-    total = sum(work_of(job) for job in jobs)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
-    bar = tqdm(total=total, initial=done_work, desc=desc, unit=unit, disable=not progress)
+    done_work = sum(job.size for job, r in zip(jobs, results, strict=True) if r is not None)
+    bar = tqdm(
+        total=sum(job.size for job in jobs), initial=done_work, desc=desc, unit=unit,
+        disable=not progress, smoothing=0.1,
+    )
     try:
-        if workers == 1:
-            for i in todo:
-                results[i] = _finish(jobs[i], _run_job(jobs[i]), paths[i], bar, work_of)
-        else:
-            # spawn, not fork: the parent may hold JAX or GL state that must not be forked.
-            with mp.get_context("spawn").Pool(workers) as pool:
-                futures = {i: pool.apply_async(_run_job, (jobs[i],)) for i in todo}
-                for i in todo:
-                    results[i] = _finish(jobs[i], futures[i].get(), paths[i], bar, work_of)
+        for i, result in _execute(jobs, todo, backend, workers, ray_address):
+            _save_npz_atomic(paths[i], result)
+            results[i] = result
+            bar.update(jobs[i].size)
     finally:
         bar.close()
     return [r for r in results if r is not None]
 
 
-def _finish(job, result, path, bar, work_of) -> dict[str, np.ndarray]:
-    _save_npz_atomic(path, result)
-    bar.update(work_of(job))
-    return result
+def _execute(
+    jobs: Sequence[ShardJob], todo: list[int], backend: str, workers: int | None, address
+) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """Yield ``(job index, result)`` in completion order."""
+    if not todo:
+        return
+    if backend == "ray":
+        from laeo_data import ray_backend
+
+        yield from ray_backend.execute([jobs[i] for i in todo], todo, address=address, cpus=workers)
+        return
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+    if workers == 1:
+        for i in todo:
+            yield i, run_job(jobs[i])
+        return
+    # spawn, not fork: the parent may hold JAX or GL state that must not be forked.
+    with mp.get_context("spawn").Pool(workers) as pool:
+        for i, result in pool.imap_unordered(_run_indexed, [(i, jobs[i]) for i in todo]):
+            yield i, result
+
+
+def _run_indexed(item: tuple[int, ShardJob]) -> tuple[int, dict[str, np.ndarray]]:
+    return item[0], run_job(item[1])
 
 
 def shard_ranges(total: int, size: int) -> list[tuple[int, int]]:

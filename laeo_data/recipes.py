@@ -64,7 +64,7 @@ class Recipe:
     noise: dict[str, list[float]] = field(default_factory=dict)
     success_examples: SuccessExampleSpec = field(default_factory=SuccessExampleSpec)
     success_band: tuple[float, float] | None = None
-    render_from: str | None = None  # kind "render": the state recipe whose episodes to render
+    render_from: str | dict[str, Any] | None = None  # kind "render": the state recipe (name or dict)
     shard_episodes: int = 50
     calibration: str = ""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -78,7 +78,8 @@ class Recipe:
         return {**self.raw, "name": self.name, "version": self.version}
 
 
-def _parse(raw: dict[str, Any], source: Path) -> Recipe:
+def parse_recipe(raw: dict[str, Any], source: str | Path = "<dict>") -> Recipe:
+    """Validate a recipe given as a dict (the content of a ``datasets/*.json`` file)."""
     known = {f for f in Recipe.__dataclass_fields__ if f != "raw"} | {"small", "$comment"}
     unknown = set(raw) - known
     if unknown:
@@ -100,14 +101,14 @@ def _load_all() -> dict[str, Recipe]:
     recipes: dict[str, Recipe] = {}
     for path in sorted(recipe_dir().glob("*.json")):
         raw = json.loads(path.read_text())
-        base = _parse({k: v for k, v in raw.items() if k != "small"}, path)
+        base = parse_recipe({k: v for k, v in raw.items() if k != "small"}, path)
         recipes[base.name] = base
         if "small" in raw:
             small_raw = {k: v for k, v in raw.items() if k != "small"} | raw["small"]
             small_raw["name"] = base.name + SMALL_SUFFIX
             if base.render_from and "render_from" not in raw["small"]:
                 small_raw["render_from"] = base.render_from + SMALL_SUFFIX
-            small = _parse(small_raw, path)
+            small = parse_recipe(small_raw, path)
             recipes[small.name] = small
     return recipes
 
@@ -145,32 +146,36 @@ def _build_lock(path: Path) -> Iterator[None]:
 
 
 def build(
-    name: str,
+    name: str | Recipe,
     *,
     workers: int | None = None,
     root: str | os.PathLike[str] | None = None,
     progress: bool = True,
     force: bool = False,
     check_band: bool = True,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> Path:
     """Build the named dataset (if not already built) and return its path.
 
+    ``backend="local"`` (default) runs ``workers`` processes on this machine; ``backend="ray"``
+    runs each shard as a Ray task on the cluster at ``ray_address`` (or a local Ray instance).
     Finished shards of an interrupted build are reused; the final file appears atomically.
     """
     from laeo_data import format as fmt
 
-    recipe = get_recipe(name)
+    recipe = name if isinstance(name, Recipe) else get_recipe(name)
     root = Path(root) if root is not None else data_root()
     target = root / recipe.file_name
     with _build_lock(root / ".locks" / f"{recipe.file_name}.lock"):
         if target.exists() and not force:
             return target
         started = time.time()
-        shard_dir = root / ".shards" / recipe.file_name
+        runner = _Runner(root / ".shards" / recipe.file_name, workers, progress, backend, ray_address)
         if recipe.kind == "collect":
-            train, val, examples, judged = _build_collect(recipe, shard_dir, workers, progress)
+            train, val, examples, judged = _build_collect(recipe, runner)
         else:
-            train, val, examples, judged = _build_render(recipe, shard_dir, workers, progress)
+            train, val, examples, judged = _build_render(recipe, runner)
         rate = _episode_success_rate(train, val)
         metadata = {
             "dataset_name": recipe.name,
@@ -192,8 +197,25 @@ def build(
                     f"{recipe_dir() / (recipe.name.removesuffix(SMALL_SUFFIX) + '.json')}"
                 )
         fmt.write_dataset(target, train=train, val=val, success_examples=examples, metadata=metadata)
-        _remove_tree(shard_dir)
+        _remove_tree(runner.shard_dir)
         return target
+
+
+@dataclass(frozen=True)
+class _Runner:
+    """How and where a build runs its shards."""
+
+    shard_dir: Path
+    workers: int | None
+    progress: bool
+    backend: str
+    ray_address: str | None
+
+    def run(self, jobs, subdir: str, desc: str, unit: str = "episode"):
+        return collect.run_shards(
+            jobs, self.shard_dir / subdir, workers=self.workers, desc=desc, unit=unit,
+            progress=self.progress, backend=self.backend, ray_address=self.ray_address,
+        )
 
 
 def _episode_success_rate(*splits: Split) -> float:
@@ -209,11 +231,9 @@ def _collect_jobs(recipe: Recipe, episodes: int, seed: int) -> list[collect.Shar
     ]
 
 
-def _build_collect(recipe: Recipe, shard_dir: Path, workers, progress):
-    shards = collect.run_shards(
-        _collect_jobs(recipe, recipe.episodes, recipe.seed), shard_dir / "episodes",
-        workers=workers, desc=f"{recipe.name}: episodes", progress=progress,
-    )
+def _build_collect(recipe: Recipe, runner: _Runner):
+    jobs = _collect_jobs(recipe, recipe.episodes, recipe.seed)
+    shards = runner.run(jobs, "episodes", f"{recipe.name}: episodes")
     flat = collect.concat_shards(shards)
     train, val = collect.split_train_val(flat, recipe.val_every)
     spec = recipe.success_examples
@@ -227,7 +247,7 @@ def _build_collect(recipe: Recipe, shard_dir: Path, workers, progress):
         if len(examples) == 0:
             raise RuntimeError(f"{recipe.name}: the train split holds no successful state")
     elif spec.source == "expert":
-        examples = _expert_examples(recipe, spec, shard_dir, workers, progress)
+        examples = _expert_examples(recipe, spec, runner)
         judged = (
             "last successful state of noise-free scripted-expert rollouts "
             f"({spec.settle_steps} steps past the first success)"
@@ -237,17 +257,11 @@ def _build_collect(recipe: Recipe, shard_dir: Path, workers, progress):
     return train, val, examples, judged
 
 
-def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, shard_dir, workers, progress):
+def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
     # A separate seed stream, so examples never coincide with dataset episodes.
     expert_recipe = replace(recipe, noise={}, seed=recipe.seed + 1_000_003)
-    jobs = [
-        replace(job, kind="collect")
-        for job in _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
-    ]
-    shards = collect.run_shards(
-        jobs, shard_dir / "expert", workers=workers, desc=f"{recipe.name}: success examples",
-        progress=progress,
-    )
+    jobs = _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
+    shards = runner.run(jobs, "expert", f"{recipe.name}: success examples")
     flat = collect.concat_shards(shards)
     lengths = flat["lengths"]
     obs_starts = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
@@ -268,17 +282,21 @@ def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, shard_dir, worker
     )
 
 
-def _build_render(recipe: Recipe, shard_dir: Path, workers, progress):
+def _build_render(recipe: Recipe, runner: _Runner):
     """Collect the source recipe's episodes (a prefix of the same seeded stream) and render them."""
-    source = get_recipe(recipe.render_from)
+    source = (
+        parse_recipe(recipe.render_from)
+        if isinstance(recipe.render_from, dict)
+        else get_recipe(recipe.render_from)
+    )
     if source.kind != "collect":
         raise ValueError(f"{recipe.name}: render_from must name a 'collect' recipe")
     episodes = recipe.episodes or source.episodes
     source = replace(source, episodes=episodes, shard_episodes=recipe.shard_episodes)
-    train, val, examples, judged = _build_collect(source, shard_dir, workers, progress)
+    train, val, examples, judged = _build_collect(source, runner)
     splits = {}
     for split_name, split in (("train", train), ("val", val)):
-        images = _render(recipe, split, shard_dir / f"render-{split_name}", workers, progress)
+        images = _render(recipe, split, runner, f"render-{split_name}")
         splits[split_name] = replace(split, images=images)
     if source.success_examples.source != "dataset":
         raise ValueError(f"{recipe.name}: image recipes need success examples from the dataset")
@@ -287,7 +305,7 @@ def _build_render(recipe: Recipe, shard_dir: Path, workers, progress):
     return splits["train"], splits["val"], examples, judged + "; images re-rendered"
 
 
-def _render(recipe: Recipe, split: Split, shard_dir: Path, workers, progress) -> np.ndarray:
+def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.ndarray:
     frames_per_shard = recipe.shard_episodes * 51
     ranges = collect.shard_ranges(len(split.observations), frames_per_shard)
     jobs = [
@@ -297,10 +315,7 @@ def _render(recipe: Recipe, split: Split, shard_dir: Path, workers, progress) ->
         )
         for lo, hi in ranges
     ]
-    shards = collect.run_shards(
-        jobs, shard_dir, workers=workers, desc=f"{recipe.name}: rendering", unit="frame",
-        progress=progress,
-    )
+    shards = runner.run(jobs, subdir, f"{recipe.name}: rendering", unit="frame")
     return np.concatenate([s["images"] for s in shards])
 
 
