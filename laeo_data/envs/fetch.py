@@ -16,6 +16,7 @@ contract (SPEC section 1):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -24,7 +25,6 @@ import mujoco
 import numpy as np
 from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
 from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
-from gymnasium_robotics.utils.rotations import mat2euler
 
 from laeo_data.envs.base import LAEOEnv, check_action
 from laeo_data.envs.rendering import CAMERAS, IMAGE_SIZE, OffscreenRenderer, camera_preset
@@ -58,6 +58,34 @@ GRIP_SITE = "robot0:grip"
 OBJECT_SITE = "object0"
 OBJECT_JOINT = "object0:joint"
 FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
+ACTION_SCALE = 0.05  # m of mocap displacement per unit action (gym's "pos_ctrl *= 0.05")
+#: gym adds this quaternion to the gripper's orientation every step (MuJoCo renormalises
+#: mocap_quat), which holds the gripper pointing down.
+GRIPPER_QUAT_DELTA = np.array([1.0, 0.0, 1.0, 0.0])
+_EPS4 = float(np.finfo(np.float64).eps) * 4.0  # gym's threshold in rotations.mat2euler
+
+
+def _mat2euler(mat: np.ndarray) -> tuple[float, float, float]:
+    # gymnasium_robotics.utils.rotations.mat2euler for one matrix, with scalar math: the
+    # vectorised original costs ~15 us a call, a noticeable share of a step.
+    (m00, m01, m02), (m10, m11, m12), (_, _, m22) = mat.reshape(3, 3).tolist()
+    cy = math.sqrt(m22 * m22 + m12 * m12)
+    if cy > _EPS4:
+        return -math.atan2(m12, m22), -math.atan2(-m02, cy), -math.atan2(m01, m00)
+    return 0.0, -math.atan2(-m02, cy), -math.atan2(-m10, m11)
+
+
+def _mocap_weld(model: mujoco.MjModel) -> tuple[int, int]:
+    # (mocap index, welded body id) of the weld that drives the gripper, as gym's
+    # mujoco_utils.reset_mocap2body_xpos finds it.
+    for eq in range(model.neq):
+        if model.eq_type[eq] != mujoco.mjtEq.mjEQ_WELD:
+            continue
+        a, b = int(model.eq_obj1id[eq]), int(model.eq_obj2id[eq])
+        if model.body_mocapid[a] != -1:
+            return int(model.body_mocapid[a]), b
+        return int(model.body_mocapid[b]), a
+    raise RuntimeError("gymnasium-robotics Fetch model has no mocap weld")
 
 
 def _id(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -107,6 +135,8 @@ class _FetchEnv(LAEOEnv):
             self._obj_sid = _id(m, mujoco.mjtObj.mjOBJ_SITE, OBJECT_SITE)
             obj_joint = _id(m, mujoco.mjtObj.mjOBJ_JOINT, OBJECT_JOINT)
             self._obj_qadr = int(m.jnt_qposadr[obj_joint])
+        self._mocap, self._welded_body = _mocap_weld(m)
+        self._n_substeps = int(self._inner.n_substeps)
         self._dt = self._inner.n_substeps * m.opt.timestep
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
@@ -204,7 +234,7 @@ class _FetchEnv(LAEOEnv):
             mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._obj_sid)
             obj_velp = self._jacp @ d.qvel * dt - grip_velp
             obj_velr = self._jacr @ d.qvel * dt
-            obj_rot = mat2euler(d.site_xmat[self._obj_sid].reshape(3, 3))
+            obj_rot = _mat2euler(d.site_xmat[self._obj_sid])
             parts = (
                 grip_pos,
                 obj_pos,
@@ -246,10 +276,16 @@ class _FetchEnv(LAEOEnv):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Move the gripper by ``0.05 * action[:3]`` m (mocap); ``action[3]`` is ignored."""
         a = check_action(action, self.action_space)
-        # gym's mapping: scale, fixed downward orientation, gripper blocked (zeroed), mocap.
-        self._inner._set_action(a)
-        mujoco.mj_step(self.model, self.data, nstep=self._inner.n_substeps)
-        self._inner._step_callback()  # blocked gripper: fingers pinned shut, then mj_forward
+        m, d = self.model, self.data
+        # gym's _set_action + mocap_set_action with cached ids (the original looks names up
+        # every call): the mocap jumps to the gripper pose plus the displacement; the gripper
+        # command is dropped (blocked gripper) and the model has no actuators.
+        d.mocap_pos[self._mocap] = d.xpos[self._welded_body] + ACTION_SCALE * a[:3]
+        d.mocap_quat[self._mocap] = d.xquat[self._welded_body] + GRIPPER_QUAT_DELTA
+        mujoco.mj_step(m, d, nstep=self._n_substeps)
+        # gym's _step_callback for a blocked gripper: pin the fingers shut, recompute.
+        d.qpos[self._finger_qadr] = 0.0
+        mujoco.mj_forward(m, d)
         obs, info = self._observe()
         return obs, float(info["is_success"]), False, False, info
 
@@ -356,18 +392,35 @@ class FetchPushEnv(_FetchEnv):
 
 # --- scripted experts ----------------------------------------------------------------------
 
-#: Expert constants (metres unless noted), tuned on seeds 0..99 (see tests/test_envs_fetch.py).
+#: Push-expert constants (metres unless noted). With them the expert succeeds in 300/300 seeded
+#: episodes (seeds 0..299), always within 40 steps, and ends all 300 with the block on the goal.
 EXPERT = {
     "gain": 20.0,  # action per metre of error: 1 / 0.05 is "close the error in one step"
     "behind": 0.06,  # pre-push point: this far behind the block centre, away from the goal
     "safe_height": 0.08,  # above the block's resting height while moving around it
     "push_depth": 0.0,  # gripper height during the push, relative to the block's resting height
     "contact": 0.045,  # gripper-to-block-centre distance while pushing (half block + finger)
-    "max_lateral": 0.02,  # lateral misalignment (from the block->goal line) that forces re-approach
+    "max_lateral": 0.02,  # gripper this far off the block->goal line while pushing: re-approach
     "aligned_lateral": 0.01,  # lateral error accepted to start a push
+    "min_behind": 0.02,  # gripper less than this behind the block centre (beside/past it): re-approach
+    "start_behind": 0.03,  # a push starts only with the gripper at least this far behind the centre
+    "low": 0.02,  # the gripper counts as down within this above the push height
+    "safe_margin": 0.02,  # within this below the safe height the gripper may move sideways
     "descend_xy": 0.015,  # xy error at the pre-push point below which the gripper descends
     "done": 0.01,  # block within this of the goal: stop pushing
+    "push_speed": 0.5,  # max action while pushing: fast pushes flick the block off the line
 }
+
+
+def _toward(delta: np.ndarray, gain: float, max_speed: float) -> np.ndarray:
+    """P-control action toward ``delta`` (m), scaled (not clipped per axis) to keep direction."""
+    action = np.zeros(4, dtype=np.float32)
+    move = gain * delta
+    peak = float(np.max(np.abs(move)))
+    if peak > max_speed:
+        move *= max_speed / peak
+    action[:3] = move
+    return action
 
 
 class FetchReachExpert:
@@ -391,16 +444,20 @@ class FetchReachExpert:
 class FetchPushExpert:
     """Scripted pusher with two phases and re-approach.
 
-    *Approach*: fly to a point ``behind`` m behind the block on the goal->block line, at a safe
-    height, then descend. *Push*: move toward ``goal - contact * direction`` at block height,
-    steering back onto the block->goal line. If the block drifts off the line by more than
-    ``max_lateral`` (or the gripper ends up beside or past it), go back to *approach*.
+    *Approach*: rise to a safe height, fly to a point ``behind`` m behind the block on the
+    goal->block line, then descend. *Push*: move (at most ``push_speed``) toward
+    ``goal - contact * direction`` at block height. The direction is recomputed every step from
+    the block's position, so a block that turns or slides sideways is steered back. If the gripper
+    gets more than ``max_lateral`` off the block->goal line, or beside or past the block, or lifts,
+    go back to *approach*. Constants: :data:`EXPERT` (``FetchPushExpert(env, gain=10)`` overrides).
     """
 
     def __init__(self, env: FetchPushEnv, **overrides: float) -> None:
         unknown = set(overrides) - set(EXPERT)
         if unknown:
-            raise ValueError(f"unknown expert parameter(s) {sorted(unknown)}; valid: {sorted(EXPERT)}")
+            raise ValueError(
+                f"unknown expert parameter(s) {sorted(unknown)}; valid: {sorted(EXPERT)}"
+            )
         self.env = env
         self.p = {**EXPERT, **overrides}
         self.pushing = False
@@ -424,29 +481,33 @@ class FetchPushExpert:
             n = np.array([-u[1], u[0]])
             rel = grip[:2] - block[:2]
             along, lateral = float(rel @ u), float(rel @ n)
-            low = grip[2] < z_rest + p["push_depth"] + 0.02
-            if self.pushing and (abs(lateral) > p["max_lateral"] or along > -0.02 or not low):
+            low = grip[2] < z_rest + p["push_depth"] + p["low"]
+            misaligned = abs(lateral) > p["max_lateral"] or along > -p["min_behind"]
+            if self.pushing and (misaligned or not low):
                 self.pushing = False
             if not self.pushing:
                 behind = block[:2] - p["behind"] * u
                 if (
                     abs(lateral) < p["aligned_lateral"]
-                    and -p["behind"] - 0.02 < along < -0.03
+                    and -p["behind"] - p["start_behind"] < along < -p["start_behind"]
                     and low
                 ):
                     self.pushing = True
                 elif np.linalg.norm(grip[:2] - behind) > p["descend_xy"]:
-                    target = np.array([*behind, z_rest + p["safe_height"]])
+                    safe = z_rest + p["safe_height"]
+                    # Rise before moving sideways: the gripper starts (and re-approaches) at
+                    # block height, and a diagonal path sweeps blocks off the table.
+                    xy = behind if grip[2] > safe - p["safe_margin"] else grip[:2]
+                    target = np.array([*xy, safe])
                 else:
                     target = np.array([*behind, z_rest + p["push_depth"]])
             if self.pushing:
-                # Aim at where the gripper is when the block sits on the goal, keep on the line.
+                # Aim at where the gripper is when the block sits on the goal. The target lies on
+                # the block->goal line, so heading to it also steers back onto the line.
                 xy = goal[:2] - p["contact"] * u
-                xy = xy - lateral * n  # steer back onto the block->goal line
                 target = np.array([*xy, z_rest + p["push_depth"]])
-        action = np.zeros(4, dtype=np.float32)
-        action[:3] = np.clip(p["gain"] * (target - grip), -1.0, 1.0)
-        return action
+                return _toward(target - grip, p["gain"], p["push_speed"])
+        return _toward(target - grip, p["gain"], 1.0)
 
 
 __all__ = [

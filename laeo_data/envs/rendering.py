@@ -8,7 +8,7 @@ Design choices, each measured on the 2-core CPU build machine with Mesa EGL (see
 ``docs/_fetch_notes.md``):
 
 * Multisampling is disabled (``model.vis.quality.offsamples = 0`` before the GL context exists):
-  at 64x64 anti-aliasing only blurs edges, and it costs throughput.
+  at 64x64 anti-aliasing only blurs edges, and it made each frame 1.7-2.2x slower.
 * Hidden markers (the goal site, the mocap body's green box and "laser" lines) are moved to a
   geom/site *group* that the renderer's :class:`mujoco.MjvOption` switches off. MuJoCo uses the
   group for visualisation (and for inertia inference at compile time only), never for runtime
@@ -19,7 +19,9 @@ Design choices, each measured on the 2-core CPU build machine with Mesa EGL (see
 
 from __future__ import annotations
 
+import atexit
 import os
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -51,11 +53,9 @@ class CameraPreset:
 CAMERAS: dict[str, CameraPreset] = {
     "reach": CameraPreset(lookat=(1.2, 0.8, 0.5), distance=1.4, azimuth=120.0, elevation=-30.0),
     "push": CameraPreset(lookat=(1.25, 0.8, 0.4), distance=0.65, azimuth=90.0, elevation=-40.0),
-    # Looks almost straight down from behind the robot's side: the gripper hides the block
-    # while it reaches down to push it.
-    "occluded": CameraPreset(
-        lookat=(1.25, 0.8, 0.4), distance=0.7, azimuth=180.0, elevation=-80.0
-    ),
+    # Nearly top-down, from the table's far side (facing the robot): the arm and gripper hide
+    # the block while the gripper is down next to it, pushing.
+    "occluded": CameraPreset(lookat=(1.25, 0.8, 0.4), distance=0.7, azimuth=180.0, elevation=-80.0),
 }
 
 #: Geom/site group that holds hidden markers; switched off in every renderer's MjvOption.
@@ -132,6 +132,7 @@ class OffscreenRenderer:
         self.option.sitegroup[HIDDEN_GROUP] = 0
         self._cam = mujoco.MjvCamera()
         self._renderer: mujoco.Renderer | None = None
+        _LIVE.add(self)
 
     def _ensure(self) -> mujoco.Renderer:
         if self._renderer is None:
@@ -147,6 +148,7 @@ class OffscreenRenderer:
                 )
             except Exception as exc:  # any backend failure: EGL/OSMesa missing, no device, ...
                 raise gl_help(os.environ.get("MUJOCO_GL"), exc) from exc
+            _register_exit_hook()
         return self._renderer
 
     def _update(self, data: mujoco.MjData, camera: str | CameraPreset | None) -> mujoco.Renderer:
@@ -183,6 +185,26 @@ class OffscreenRenderer:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+#: Renderers that may hold a context. They are closed at exit while EGL still works: a context
+#: freed later, by the garbage collector during interpreter teardown, prints an EGLError traceback.
+_LIVE: weakref.WeakSet[OffscreenRenderer] = weakref.WeakSet()
+_EXIT_HOOK = False
+
+
+def _close_all() -> None:
+    for renderer in list(_LIVE):
+        renderer.close()
+
+
+def _register_exit_hook() -> None:
+    # Registered after MuJoCo's EGL module registered eglTerminate (on the first context), so
+    # that atexit, which runs hooks last-in first-out, closes our contexts before terminating.
+    global _EXIT_HOOK
+    if not _EXIT_HOOK:
+        atexit.register(_close_all)
+        _EXIT_HOOK = True
 
 
 __all__ = [
