@@ -82,3 +82,16 @@ def check_action(action: Any, space: gym.spaces.Box) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"action contains NaN or inf: {arr}")
     return np.clip(arr, space.low, space.high)
+
+
+def quiet_farama_notice() -> None:
+    """Drop gymnasium-robotics' import-time notice about Adroit hand rewards.
+
+    It is printed to stderr on every import (so once per data-collection worker) and concerns
+    environments this library does not use.
+    """
+    try:
+        from farama_notifications import notifications
+    except ImportError:
+        return
+    notifications.pop("gymnasium_robotics", None)

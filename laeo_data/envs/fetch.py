@@ -23,11 +23,16 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
-from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
 
-from laeo_data.envs.base import LAEOEnv, check_action
-from laeo_data.envs.rendering import CAMERAS, IMAGE_SIZE, OffscreenRenderer, camera_preset
+from laeo_data.envs.base import quiet_farama_notice
+
+quiet_farama_notice()  # before gymnasium_robotics is imported
+
+from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv  # noqa: E402
+from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
+
+from laeo_data.envs.base import LAEOEnv, check_action  # noqa: E402
+from laeo_data.envs.rendering import CAMERAS, IMAGE_SIZE, OffscreenRenderer, camera_preset  # noqa: E402
 
 
 @dataclass(frozen=True)
