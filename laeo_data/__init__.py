@@ -4,10 +4,24 @@ from laeo_data._gl import choose_gl_backend
 
 choose_gl_backend()  # before anything imports mujoco
 
+from laeo_data.dataset import Dataset, DatasetError, Split, SuccessExamples  # noqa: E402
 from laeo_data.envs import ENV_IDS, register_envs, scripted_expert  # noqa: E402
+from laeo_data.format import load, verify, write_dataset  # noqa: E402
 
 register_envs()
 
 __version__ = "0.1.0"
 
-__all__ = ["ENV_IDS", "__version__", "register_envs", "scripted_expert"]
+__all__ = [
+    "ENV_IDS",
+    "Dataset",
+    "DatasetError",
+    "Split",
+    "SuccessExamples",
+    "__version__",
+    "load",
+    "register_envs",
+    "scripted_expert",
+    "verify",
+    "write_dataset",
+]

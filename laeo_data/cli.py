@@ -60,8 +60,8 @@ def _cmd_export_minari(args: argparse.Namespace) -> int:
     from laeo_data import minari_io
 
     dataset = laeo_data.load(args.name, build=False)
-    dataset_id = minari_io.export_minari(dataset, args.dataset_id)
-    print(f"exported {args.name} as Minari dataset {dataset_id}")
+    minari_io.export_minari(dataset, args.dataset_id)
+    print(f"exported {args.name} as Minari dataset {args.dataset_id}")
     return 0
 
 
@@ -69,7 +69,9 @@ def _cmd_import_minari(args: argparse.Namespace) -> int:
     from laeo_data import minari_io
 
     dataset = minari_io.import_minari(args.dataset_id, path=args.output)
-    print(f"imported {args.dataset_id}: {dataset.train.num_episodes} train episodes -> {args.output}")
+    print(
+        f"imported {args.dataset_id}: {dataset.train.num_episodes} train episodes -> {args.output}"
+    )
     return 0
 
 

@@ -265,8 +265,12 @@ def run_shards(
     todo = [i for i, r in enumerate(results) if r is None]
     done_work = sum(job.size for job, r in zip(jobs, results, strict=True) if r is not None)
     bar = tqdm(
-        total=sum(job.size for job in jobs), initial=done_work, desc=desc, unit=unit,
-        disable=not progress, smoothing=0.1,
+        total=sum(job.size for job in jobs),
+        initial=done_work,
+        desc=desc,
+        unit=unit,
+        disable=not progress,
+        smoothing=0.1,
     )
     try:
         for i, result in _execute(jobs, todo, backend, workers, ray_address):
@@ -368,5 +372,6 @@ def success_pool_from_split(
         images=None if split.images is None else split.images[rows],
         source_episode=episode.astype(np.int64),
         source_step=step.astype(np.int64),
+        source_split=np.array(["train"] * len(rows)),
     )
     return examples, rows

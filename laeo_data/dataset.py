@@ -194,8 +194,11 @@ class SuccessExamples:
             return None if a is None else a[:n]
 
         return SuccessExamples(
-            head(self.observations), head(self.images), head(self.source_episode),
-            head(self.source_step), head(self.source_split),
+            head(self.observations),
+            head(self.images),
+            head(self.source_episode),
+            head(self.source_step),
+            head(self.source_split),
         )
 
 

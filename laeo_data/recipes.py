@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from laeo_data import collect
+from laeo_data import collect, paths
 from laeo_data.dataset import Split, SuccessExamples
 
 SMALL_SUFFIX = "_small"
@@ -64,7 +64,9 @@ class Recipe:
     noise: dict[str, list[float]] = field(default_factory=dict)
     success_examples: SuccessExampleSpec = field(default_factory=SuccessExampleSpec)
     success_band: tuple[float, float] | None = None
-    render_from: str | dict[str, Any] | None = None  # kind "render": the state recipe (name or dict)
+    render_from: str | dict[str, Any] | None = (
+        None  # kind "render": the state recipe (name or dict)
+    )
     shard_episodes: int = 50
     calibration: str = ""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -128,14 +130,17 @@ def get_recipe(name: str) -> Recipe:
     return recipes[name]
 
 
-def data_root() -> Path:
-    """``$LAEO_DATA_DIR``, default ``~/.laeo/datasets``."""
-    return Path(os.environ.get("LAEO_DATA_DIR", "~/.laeo/datasets")).expanduser()
+data_root = paths.data_dir
 
 
 @contextlib.contextmanager
 def _build_lock(path: Path) -> Iterator[None]:
-    """Serialise builds of one dataset version across processes (a second build waits)."""
+    """Serialise builds of one dataset version across processes (a second build waits).
+
+    Separate from the writer's own lock on the final file (:func:`laeo_data.paths.file_lock`),
+    which is taken inside this one: flock locks of one process on two descriptors of the same
+    file would block each other.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a+") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
@@ -171,7 +176,9 @@ def build(
         if target.exists() and not force:
             return target
         started = time.time()
-        runner = _Runner(root / ".shards" / recipe.file_name, workers, progress, backend, ray_address)
+        runner = _Runner(
+            root / ".shards" / recipe.file_name, workers, progress, backend, ray_address
+        )
         if recipe.kind == "collect":
             train, val, examples, judged = _build_collect(recipe, runner)
         else:
@@ -196,7 +203,9 @@ def build(
                     f"band [{lo}, {hi}]; recalibrate the noise schedule in "
                     f"{recipe_dir() / (recipe.name.removesuffix(SMALL_SUFFIX) + '.json')}"
                 )
-        fmt.write_dataset(target, train=train, val=val, success_examples=examples, metadata=metadata)
+        fmt.write_dataset(
+            target, train=train, val=val, success_examples=examples, metadata=metadata
+        )
         _remove_tree(runner.shard_dir)
         return target
 
@@ -213,8 +222,14 @@ class _Runner:
 
     def run(self, jobs, subdir: str, desc: str, unit: str = "episode"):
         return collect.run_shards(
-            jobs, self.shard_dir / subdir, workers=self.workers, desc=desc, unit=unit,
-            progress=self.progress, backend=self.backend, ray_address=self.ray_address,
+            jobs,
+            self.shard_dir / subdir,
+            workers=self.workers,
+            desc=desc,
+            unit=unit,
+            progress=self.progress,
+            backend=self.backend,
+            ray_address=self.ray_address,
         )
 
 
@@ -310,8 +325,13 @@ def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.nd
     ranges = collect.shard_ranges(len(split.observations), frames_per_shard)
     jobs = [
         collect.ShardJob(
-            "render", recipe.env_id, recipe.env_kwargs, recipe.seed, (lo, hi),
-            qpos=split.qpos[lo:hi], qvel=split.qvel[lo:hi],
+            "render",
+            recipe.env_id,
+            recipe.env_kwargs,
+            recipe.seed,
+            (lo, hi),
+            qpos=split.qpos[lo:hi],
+            qvel=split.qvel[lo:hi],
         )
         for lo, hi in ranges
     ]

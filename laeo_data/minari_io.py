@@ -1,0 +1,361 @@
+"""Convert between laeo datasets and Minari (Farama's offline-RL dataset standard).
+
+Mapping (laeo -> Minari), chosen so a Minari dataset of ours looks like data recorded from the
+matching ``LAEO/...`` env with ``minari.DataCollector``:
+
+* ``observations``: the state, or for image datasets the image (the image envs observe only
+  the image); the state then goes to ``infos["state"]``;
+* ``actions``; ``rewards[t] = success[t + 1]`` (the LAEO envs' reward is the oracle success flag);
+* ``terminations`` all False, ``truncations`` True at the last step (the TimeLimit);
+* ``infos``: ``is_success`` (T+1), and ``qpos``/``qvel`` when stored; episode ``seed`` = reset seed;
+* per-episode metadata ``laeo_split`` (``"train"``/``"val"``) and ``laeo_policy_params``;
+* dataset metadata key ``laeo`` holds our JSON metadata; the success examples, which Minari has no
+  place for, go to ``laeo_success_examples.npz`` beside Minari's ``data/main_data.hdf5``.
+
+Images are stored losslessly (``jpeg_encoding=False``; Minari's default JPEG is lossy).
+
+Importing also accepts Minari datasets that did not come from laeo: observations that are a Box
+are the state (or the image, if uint8 HxWxC); Dict observations are flattened (non-image leaves
+in sorted key order) unless ``observation_key`` picks one. Success comes from ``infos`` (
+``is_success``/``success``) or, failing that, ``rewards > 0``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from laeo_data.dataset import Dataset, DatasetError, Split, SuccessExamples, concat_episodes
+
+SIDECAR = "laeo_success_examples.npz"
+
+
+def _require_minari() -> Any:
+    try:
+        import minari
+    except ImportError as err:  # pragma: no cover - minari is a test dependency
+        raise ImportError("Minari conversion needs minari: pip install 'laeo[minari]'") from err
+    return minari
+
+
+def _spaces(dataset: Dataset) -> tuple[gym.Space, gym.Space]:
+    train = dataset.train
+    act_dim = train.actions.shape[1]
+    action_space = gym.spaces.Box(-1.0, 1.0, shape=(act_dim,), dtype=np.float32)
+    if train.images is not None:
+        obs_space: gym.Space = gym.spaces.Box(
+            0, 255, shape=tuple(train.images.shape[1:]), dtype=np.uint8
+        )
+    else:
+        obs_space = gym.spaces.Box(
+            -np.inf, np.inf, shape=(train.observations.shape[1],), dtype=np.float32
+        )
+    return obs_space, action_space
+
+
+def export_minari(
+    dataset: Dataset,
+    dataset_id: str,
+    *,
+    env: str | gym.Env | gym.envs.registration.EnvSpec | None = None,
+    include_val: bool = True,
+    description: str | None = None,
+    author: str | None = None,
+    algorithm_name: str = "laeo_data scripted experts",
+    **minari_kwargs: Any,
+) -> Any:
+    """Write ``dataset`` as the Minari dataset ``dataset_id`` (in ``$MINARI_DATASETS_PATH``).
+
+    Args:
+        dataset: a loaded :class:`~laeo_data.dataset.Dataset`.
+        dataset_id: Minari id, ``namespace/name-v0`` style.
+        env: passed to Minari to record an env spec (``None``: record none and give explicit
+            spaces, which needs no simulator; pass ``dataset.env_id`` to record ours, which makes
+            Minari instantiate the env once).
+        include_val: also export the val episodes (marked ``laeo_split="val"``).
+        minari_kwargs: more arguments for ``minari.create_dataset_from_buffers``.
+
+    Returns:
+        the ``minari.MinariDataset``.
+    """
+    minari = _require_minari()
+    from minari.data_collector import EpisodeBuffer
+
+    obs_space, action_space = _spaces(dataset)
+    image = dataset.is_image
+    buffers: list[Any] = []
+    episode_meta: list[dict[str, Any]] = []
+    splits = [("train", dataset.train)] + ([("val", dataset.val)] if include_val else [])
+    for split_name, split in splits:
+        for e in range(split.num_episodes):
+            ep = split.episode(e)
+            infos: dict[str, Any] = {"is_success": np.asarray(ep["success"], dtype=bool)}
+            if image:
+                infos["state"] = ep["observations"]
+            for key in ("qpos", "qvel"):
+                if key in ep:
+                    infos[key] = ep[key]
+            t = len(ep["actions"])
+            truncations = np.zeros(t, dtype=bool)
+            if t:
+                truncations[-1] = True
+            seed = int(ep["reset_seed"]) if "reset_seed" in ep else None
+            buffers.append(
+                EpisodeBuffer(
+                    id=len(buffers),
+                    seed=seed,
+                    observations=ep["images"] if image else ep["observations"],
+                    actions=ep["actions"],
+                    rewards=np.asarray(ep["success"][1:], dtype=np.float64),
+                    terminations=np.zeros(t, dtype=bool),
+                    truncations=truncations,
+                    infos=infos,
+                )
+            )
+            meta: dict[str, Any] = {"laeo_split": split_name}
+            if "policy_params" in ep:
+                meta["laeo_policy_params"] = np.asarray(ep["policy_params"], dtype=np.float64)
+            episode_meta.append(meta)
+    kwargs: dict[str, Any] = dict(minari_kwargs)
+    if "jpeg_encoding" in inspect.signature(minari.create_dataset_from_buffers).parameters:
+        kwargs.setdefault("jpeg_encoding", False)  # lossless, like our own files
+    with warnings.catch_warnings():
+        # Minari warns about every optional field left empty (author email, eval env, ...).
+        warnings.filterwarnings(
+            "ignore", message=r".*(is set to None|env_spec is None).*", category=UserWarning
+        )
+        out = minari.create_dataset_from_buffers(
+            dataset_id=dataset_id,
+            buffer=buffers,
+            env=env,
+            observation_space=obs_space,
+            action_space=action_space,
+            algorithm_name=algorithm_name,
+            author=author,
+            description=description or f"laeo dataset {dataset.name!r} exported to Minari",
+            **kwargs,
+        )
+    out.storage.update_episode_metadata(episode_meta)
+    laeo_meta = {k: v for k, v in dataset.metadata.items() if k != "lazy_mode"}
+    laeo_meta["policy_param_names"] = list(dataset.train.policy_param_names)
+    out.storage.update_metadata({"laeo": json.dumps(laeo_meta, allow_nan=False)})
+    ex = dataset.success_examples
+    sidecar = {"observations": ex.observations}
+    for key in ("images", "source_episode", "source_step", "source_split"):
+        value = getattr(ex, key)
+        if value is not None:
+            sidecar[key] = np.asarray(value)
+    if "source_split" in sidecar:
+        sidecar["source_split"] = sidecar["source_split"].astype(str)
+    np.savez(Path(out.storage.data_path) / SIDECAR, **sidecar)
+    return out
+
+
+def _is_image_space(space: gym.Space) -> bool:
+    return isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
+
+
+def _leaves(obs: Any, prefix: str = "") -> list[tuple[str, np.ndarray]]:
+    if isinstance(obs, Mapping):
+        out = []
+        for key in sorted(obs):
+            out.extend(_leaves(obs[key], f"{prefix}{key}/"))
+        return out
+    return [(prefix.rstrip("/"), np.asarray(obs))]
+
+
+def _split_observation(
+    obs: Any, observation_key: str | None, t1: int, infos: Mapping[str, Any]
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(states (T+1, d), images (T+1, H, W, C) or None) from one Minari episode."""
+    if observation_key is not None:
+        if not isinstance(obs, Mapping) or observation_key not in obs:
+            raise DatasetError(f"observation_key {observation_key!r} not in the observations")
+        obs = obs[observation_key]
+    leaves = _leaves(obs)
+    images = [a for _k, a in leaves if a.dtype == np.uint8 and a.ndim == 4]
+    states = [
+        a.reshape(t1, -1).astype(np.float32)
+        for _k, a in leaves
+        if not (a.dtype == np.uint8 and a.ndim == 4)
+    ]
+    if len(images) > 1:
+        raise DatasetError("observations hold several images; pick one with observation_key")
+    if not states and "state" in infos:
+        states = [np.asarray(infos["state"], dtype=np.float32).reshape(t1, -1)]
+    state = np.concatenate(states, axis=1) if states else np.zeros((t1, 0), np.float32)
+    return state, (images[0] if images else None)
+
+
+def _success_flags(ep: Any, success_key: str | None, t1: int) -> np.ndarray:
+    infos = ep.infos or {}
+    keys = [success_key] if success_key else ["is_success", "success"]
+    for key in keys:
+        if key in infos and len(infos[key]) == t1:
+            return np.asarray(infos[key], dtype=bool)
+    if success_key:
+        raise DatasetError(f"success_key {success_key!r} not in the episode infos")
+    return np.concatenate([[False], np.asarray(ep.rewards) > 0])
+
+
+def import_minari(
+    source: str | Any,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    val_fraction: float = 0.1,
+    num_success_examples: int = 200,
+    seed: int = 0,
+    observation_key: str | None = None,
+    success_key: str | None = None,
+    success_examples: SuccessExamples | None = None,
+    metadata: Mapping[str, Any] | None = None,
+) -> Dataset:
+    """Read a Minari dataset (id or ``MinariDataset``) into a laeo :class:`Dataset`.
+
+    Args:
+        source: a Minari dataset id (looked up in ``$MINARI_DATASETS_PATH``) or a loaded dataset.
+        path: if given, also write the result in our format there (atomically) and return the
+            loaded file.
+        val_fraction: share of episodes for val (every ``round(1/val_fraction)``-th episode)
+            when the data carry no ``laeo_split`` episode metadata.
+        num_success_examples: pool size when the examples are pooled from successful states
+            (used when the dataset has no laeo sidecar and ``success_examples`` is not given).
+        seed: shuffles that pool.
+        observation_key, success_key: choose the observation leaf / success info for foreign data.
+        success_examples: use these instead of a sidecar or a pool.
+        metadata: extra metadata (overrides what is derived).
+    """
+    minari = _require_minari()
+    mds = minari.load_dataset(source) if isinstance(source, str) else source
+    storage = mds.storage
+    raw_meta = storage.metadata
+    laeo_meta: dict[str, Any] = {}
+    if isinstance(raw_meta.get("laeo"), str):
+        laeo_meta = json.loads(raw_meta["laeo"])
+    indices = list(mds.episode_indices)
+    ep_meta = list(storage.get_episode_metadata(indices))
+    episodes: dict[str, list[dict[str, Any]]] = {"train": [], "val": []}
+    every = round(1 / val_fraction) if val_fraction > 0 else 0
+    for i, (ep, em) in enumerate(zip(mds.iterate_episodes(indices), ep_meta, strict=True)):
+        t1 = len(ep.actions) + 1
+        infos = ep.infos or {}
+        state, image = _split_observation(ep.observations, observation_key, t1, infos)
+        out: dict[str, Any] = {
+            "observations": state,
+            "actions": np.asarray(ep.actions, dtype=np.float32).reshape(t1 - 1, -1),
+            "success": _success_flags(ep, success_key, t1),
+        }
+        if image is not None:
+            out["images"] = image
+        for key in ("qpos", "qvel"):
+            if key in infos and len(infos[key]) == t1:
+                out[key] = np.asarray(infos[key], dtype=np.float64)
+        if em.get("seed") is not None:
+            out["reset_seed"] = int(em["seed"])
+        if "laeo_policy_params" in em:
+            out["policy_params"] = np.asarray(em["laeo_policy_params"], dtype=np.float64)
+        split = em.get("laeo_split")
+        if isinstance(split, bytes):
+            split = split.decode()
+        if split not in ("train", "val"):
+            split = "val" if every and i % every == every - 1 else "train"
+        episodes[split].append(out)
+    if not episodes["train"]:
+        raise DatasetError(f"Minari dataset {mds.spec.dataset_id!r} has no training episodes")
+    names = tuple(laeo_meta.get("policy_param_names") or ())
+    train = _concat(episodes["train"], names)
+    val = _concat(episodes["val"], names) if episodes["val"] else _empty_like(train)
+
+    if success_examples is None:
+        success_examples = _read_sidecar(Path(storage.data_path) / SIDECAR)
+    if success_examples is None:
+        success_examples = _pool_examples(train, num_success_examples, seed, mds)
+    meta: dict[str, Any] = {k: v for k, v in laeo_meta.items() if k != "policy_param_names"}
+    if not meta:
+        spec = mds.env_spec
+        meta = {
+            "dataset_name": mds.spec.dataset_id.replace("/", "_"),
+            "env_id": spec.id if spec is not None else None,
+            "env_kwargs": dict(spec.kwargs) if spec is not None else None,
+            "success_examples_judged_by": (f"successful states pooled from the data (seed {seed})"),
+        }
+    meta["source"] = {"minari_dataset_id": mds.spec.dataset_id}
+    meta.update(metadata or {})
+    if path is not None:
+        from laeo_data import format as fmt  # h5py stays inside format.py
+
+        written = fmt.write_dataset(
+            path, train=train, val=val, success_examples=success_examples, metadata=meta
+        )
+        return fmt.load_dataset_file(written)
+    return Dataset(train=train, val=val, success_examples=success_examples, metadata=meta)
+
+
+def _concat(episodes: list[dict[str, Any]], names: tuple[str, ...]) -> Split:
+    split = concat_episodes(episodes)
+    if split.policy_params is not None:
+        split.policy_param_names = names
+    return split
+
+
+def _empty_like(split: Split) -> Split:
+    def empty(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.zeros((0, *a.shape[1:]), dtype=a.dtype)
+
+    return Split(
+        observations=empty(split.observations),
+        actions=empty(split.actions),
+        success=empty(split.success),
+        lengths=np.zeros(0, np.int64),
+        images=empty(split.images),
+        qpos=empty(split.qpos),
+        qvel=empty(split.qvel),
+        reset_seeds=empty(split.reset_seeds),
+        policy_params=empty(split.policy_params),
+        policy_param_names=split.policy_param_names,
+    )
+
+
+def _read_sidecar(path: Path) -> SuccessExamples | None:
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    return SuccessExamples(
+        observations=arrays["observations"].astype(np.float32),
+        images=arrays.get("images"),
+        source_episode=arrays.get("source_episode"),
+        source_step=arrays.get("source_step"),
+        source_split=arrays.get("source_split"),
+    )
+
+
+def _pool_examples(train: Split, n: int, seed: int, mds: Any) -> SuccessExamples:
+    """Every successful observation, shuffled with ``seed``, first ``n`` kept (SPEC default)."""
+    rows = np.flatnonzero(train.success)
+    if len(rows) == 0:
+        raise DatasetError(
+            f"Minari dataset {mds.spec.dataset_id!r} has no successful states to use as success "
+            "examples",
+            fix="pass success_examples=..., or success_key= naming the info flag",
+        )
+    rows = rows[np.random.default_rng(seed).permutation(len(rows))][:n]
+    episode = np.searchsorted(train.obs_starts, rows, side="right") - 1
+    return SuccessExamples(
+        observations=train.observations[rows],
+        images=None if train.images is None else np.asarray(train.images[rows]),
+        source_episode=episode.astype(np.int64),
+        source_step=(rows - train.obs_starts[episode]).astype(np.int64),
+        source_split=np.array(["train"] * len(rows)),
+    )
+
+
+__all__ = ["export_minari", "import_minari"]

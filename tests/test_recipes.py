@@ -1,0 +1,159 @@
+"""Named datasets: recipes parse, small variants build into their bands, builds are reproducible,
+atomic and resumable, and concurrent builds of one name do not collide."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import laeo_data
+from laeo_data import collect, recipes
+from laeo_data.envs.sawyer import MULTITASK_TASKS
+from laeo_data.format import content_hash
+
+NAMES = recipes.known_names()
+SMALL = [n for n in NAMES if n.endswith(recipes.SMALL_SUFFIX)]
+
+TINY = {
+    "name": "tiny_reach",
+    "version": 1,
+    "kind": "collect",
+    "env_id": "LAEO/FetchReach-v0",
+    "episodes": 6,
+    "seed": 5,
+    "val_every": 3,
+    "shard_episodes": 2,
+    "noise": {"gaussian_std": [0, 2.0], "random_action_prob": [0, 0.5]},
+    "success_examples": {"source": "dataset", "pool": 30},
+}
+
+
+def test_every_recipe_file_parses_and_has_a_small_variant():
+    files = sorted(recipes.recipe_dir().glob("*.json"))
+    assert len(files) >= 19
+    for path in files:
+        raw = json.loads(path.read_text())
+        assert raw["name"] == path.stem, f"{path.name}: name must match the file name"
+        assert raw["name"] + recipes.SMALL_SUFFIX in NAMES
+    expected = {
+        "fetch_reach_medium",
+        "fetch_reach_hard",
+        "fetch_push_medium",
+        "fetch_push_hard",
+        "fetch_reach_image_medium",
+        "fetch_reach_image_hard",
+        "fetch_push_image_medium",
+        "fetch_push_image_0.1x",
+        "fetch_push_image_10x",
+        "fetch_push_occluded_medium",
+        "sawyer_window_open_medium",
+        "sawyer_drawer_close_medium",
+        "sawyer_drawer_random_x_medium",
+    } | {f"sawyer_drawer_multitask_{t}" for t in MULTITASK_TASKS}
+    assert expected <= set(NAMES)
+
+
+def test_unknown_name_lists_the_known_ones():
+    with pytest.raises(KeyError, match="fetch_push_medium"):
+        recipes.get_recipe("fetch_psh_medium")
+
+
+@pytest.mark.parametrize("name", SMALL)
+def test_small_recipe_builds_into_its_band(name, build_small):
+    path = build_small(name)
+    dataset = laeo_data.load(path)
+    recipe = recipes.get_recipe(name)
+    rate = dataset.metadata["success_rate"]
+    band = recipe.success_band or recipes.get_recipe(_state_source(recipe)).success_band
+    assert band[0] <= rate <= band[1], f"{name}: success {rate:.3f} outside {band}"
+    assert dataset.train.num_episodes > 0 and len(dataset.success_examples) > 0
+    assert dataset.env_id == recipe.env_id
+    if dataset.is_image:
+        assert dataset.train.images.shape[1:] == (64, 64, 3)
+        assert dataset.success_examples.images.shape[0] == len(dataset.success_examples)
+
+
+def _state_source(recipe: recipes.Recipe) -> str:
+    return recipe.render_from if recipe.kind == "render" else recipe.name
+
+
+def test_image_dataset_holds_the_same_episodes_as_its_state_dataset(build_small):
+    image = laeo_data.load(build_small("fetch_push_image_medium_small"))
+    occluded = laeo_data.load(build_small("fetch_push_occluded_medium_small"))
+    state = laeo_data.load(build_small("fetch_push_medium_small"))
+    for other in (image, occluded):
+        np.testing.assert_array_equal(other.train.observations, state.train.observations)
+        np.testing.assert_array_equal(other.train.actions, state.train.actions)
+    assert not np.array_equal(image.train.images[:50], occluded.train.images[:50])
+    # A stored state re-rendered by a fresh env gives the stored frame back.
+    env = image.recover_env()
+    env.reset(seed=0)
+    row = 17
+    frame = env.unwrapped.render_state(image.train.qpos[row], image.train.qvel[row])
+    np.testing.assert_array_equal(frame, image.train.images[row])
+
+
+def test_same_recipe_and_seed_give_identical_content(tmp_path):
+    recipe = recipes.parse_recipe(TINY)
+    a = recipes.build(recipe, root=tmp_path / "a", progress=False, workers=1)
+    b = recipes.build(recipe, root=tmp_path / "b", progress=False, workers=2)
+    assert content_hash(a) == content_hash(b)
+    other = recipes.build(replace(recipe, seed=6), root=tmp_path / "c", progress=False)
+    assert content_hash(other) != content_hash(a)
+
+
+def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch):
+    recipe = recipes.parse_recipe(TINY)
+    real = collect.run_job
+    calls = []
+    interrupt = [True]
+
+    def interrupted(job):
+        calls.append(job.span)
+        if job.span == (2, 4) and interrupt:
+            interrupt.clear()
+            raise KeyboardInterrupt  # Ctrl-C during the second shard of the first build
+        return real(job)
+
+    monkeypatch.setattr(collect, "run_job", interrupted)
+    monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+    assert not (tmp_path / recipe.file_name).exists()
+    with pytest.raises(laeo_data.DatasetError):
+        laeo_data.load(recipe.name, build=False)  # nothing load would accept
+    calls.clear()
+    path = recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+    assert calls == [(2, 4), (4, 6)]  # the finished shard was reused
+    clean = recipes.build(recipe, root=tmp_path / "clean", progress=False, workers=1)
+    assert content_hash(path) == content_hash(clean)
+    assert not (tmp_path / ".shards" / recipe.file_name).exists()  # cleaned up after success
+
+
+def _build_in_process(args):
+    raw, root = args
+    return str(recipes.build(recipes.parse_recipe(raw), root=root, progress=False, workers=1))
+
+
+def test_two_builds_of_one_name_at_once_do_not_collide(tmp_path):
+    with mp.get_context("spawn").Pool(2) as pool:
+        paths = pool.map(_build_in_process, [(TINY, str(tmp_path))] * 2)
+    assert paths[0] == paths[1]
+    laeo_data.verify(paths[0])
+
+
+def test_a_dataset_outside_its_band_is_not_written(tmp_path):
+    recipe = replace(recipes.parse_recipe(TINY), success_band=(0.99, 1.0))
+    with pytest.raises(RuntimeError, match="outside the recipe's band"):
+        recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+    assert not (tmp_path / recipe.file_name).exists()
+
+
+def test_load_builds_a_missing_named_dataset_or_says_how(tmp_path, monkeypatch):
+    monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
+    with pytest.raises(laeo_data.DatasetError, match="laeo-data build fetch_reach_medium_small"):
+        laeo_data.load("fetch_reach_medium_small", build=False)
