@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 ActorVariant = Literal["jensen", "logsumexp"]
-ConvImpl = Literal["xla", "im2col"]
+ConvImpl = Literal["auto", "xla", "im2col"]
 
 #: (features, kernel size, stride) of each conv layer; SAME padding, ReLU after every layer.
 ConvLayers = tuple[tuple[int, int, int], ...]
@@ -51,7 +51,9 @@ class LAEOConfig:
     # Image torso (critic: one torso shared by state image, future image and both heads; actor:
     # its own torso).
     conv_layers: ConvLayers = NATURE_TORSO
-    conv_impl: ConvImpl = "xla"  # "im2col": same function computed as patch matmuls
+    # "im2col": the same function computed as patch matmuls (25x faster than XLA:CPU's conv
+    # gradients here); "auto": im2col on CPU, XLA convolutions on GPU/TPU.
+    conv_impl: ConvImpl = "auto"
     # Training length and how many gradient steps one jitted call runs (lax.scan).
     steps: int = 500_000
     steps_per_call: int = 10
@@ -68,8 +70,8 @@ class LAEOConfig:
     def __post_init__(self) -> None:
         if self.actor_variant not in ("jensen", "logsumexp"):
             raise ValueError(f"actor_variant must be 'jensen' or 'logsumexp', got {self.actor_variant!r}")
-        if self.conv_impl not in ("xla", "im2col"):
-            raise ValueError(f"conv_impl must be 'xla' or 'im2col', got {self.conv_impl!r}")
+        if self.conv_impl not in ("auto", "xla", "im2col"):
+            raise ValueError(f"conv_impl must be 'auto', 'xla' or 'im2col', got {self.conv_impl!r}")
         if not 0.0 < self.discount < 1.0:
             raise ValueError(f"discount must be in (0, 1), got {self.discount}")
         if not 0.0 <= self.bc_coef <= 1.0:

@@ -67,14 +67,17 @@ class ConvTorso(nn.Module):
     """uint8 NHWC images -> /255 -> conv layers (ReLU, SAME) -> flatten."""
 
     layers: ConvLayers
-    impl: str = "xla"
+    impl: str = "auto"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         lead = x.shape[:-3]
         x = x.reshape((-1, *x.shape[-3:])).astype(jnp.float32) / 255.0
+        impl = self.impl
+        if impl == "auto":  # same function either way; pick the fast kernel for the backend
+            impl = "im2col" if jax.default_backend() == "cpu" else "xla"
         for i, (feat, k, s) in enumerate(self.layers):
-            if self.impl == "im2col":
+            if impl == "im2col":
                 kern = self.param(f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat))
                 bias = self.param(f"conv{i}_bias", zeros, (feat,))
                 x = conv_im2col(x, kern, bias, s)
@@ -93,7 +96,7 @@ class Encoder(nn.Module):
     """Identity on state vectors; conv torso on uint8 images."""
 
     conv_layers: ConvLayers | None = None
-    conv_impl: str = "xla"
+    conv_impl: str = "auto"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -127,7 +130,7 @@ class ContrastiveCritic(nn.Module):
     repr_dim: int
     num_critics: int = 2
     conv_layers: ConvLayers | None = None
-    conv_impl: str = "xla"
+    conv_impl: str = "auto"
 
     def setup(self) -> None:
         self.encoder = Encoder(self.conv_layers, self.conv_impl)
@@ -183,7 +186,7 @@ class Actor(nn.Module):
     action_dim: int
     min_std: float = 0.1
     conv_layers: ConvLayers | None = None
-    conv_impl: str = "xla"
+    conv_impl: str = "auto"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> TanhGaussian:

@@ -78,7 +78,11 @@ def sample_episodes(key: jax.Array, lengths: jax.Array, batch: int, distinct: bo
     if distinct and lengths.shape[0] >= batch:
         g = jax.random.gumbel(key, lengths.shape)
         return jax.lax.top_k(logits + g, batch)[1]
-    return jax.random.categorical(key, logits, shape=(batch,))
+    # Inverse CDF over the cumulative lengths: O(B log E). (jax.random.categorical would draw a
+    # Gumbel per (row, episode), B x E numbers per step.)
+    cum = jnp.cumsum(lengths)
+    u = jax.random.randint(key, (batch,), 0, cum[-1])  # a uniform transition index
+    return jnp.searchsorted(cum, u, side="right").astype(jnp.int32)
 
 
 def sample_offsets(key: jax.Array, horizon: jax.Array, discount: float) -> jax.Array:

@@ -1,0 +1,202 @@
+"""Public entry points: :func:`fit`, :class:`Agent`, :func:`load_agent`."""
+
+from __future__ import annotations
+
+import json
+import os
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from laeo_algo.agents import AGENTS
+from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
+from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
+from laeo_algo.config import LAEOConfig, config_to_dict, get_config
+from laeo_algo.evaluate import EvalResult, evaluate
+from laeo_algo.sampler import device_data
+from laeo_algo.train import TrainLog, train_loop
+
+
+@partial(jax.jit, static_argnums=0)
+def _act(impl: AgentBase, params: Any, obs: jax.Array) -> jax.Array:
+    return impl.act(params, obs)
+
+
+@partial(jax.jit, static_argnums=0)
+def _score(impl: AgentBase, params: Any, obs: jax.Array, action: jax.Array, example: jax.Array) -> jax.Array:
+    return impl.score(params, obs, action, example)
+
+
+class Agent:
+    """A trained agent: deterministic ``act`` and the critic ``critic(obs, action, example)``.
+
+    Inputs may be a single observation or a batch (leading dims); outputs are numpy.
+    """
+
+    def __init__(self, impl: AgentBase, state: TrainState, meta: dict[str, Any] | None = None, log: TrainLog | None = None) -> None:
+        self.impl = impl
+        self.state = state
+        self.meta = dict(meta or {})
+        self.log = log or TrainLog()
+
+    @property
+    def config(self) -> Any:
+        return self.impl.config
+
+    @property
+    def spec(self) -> DataSpec:
+        return self.impl.spec
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return self.state.params
+
+    @property
+    def step(self) -> int:
+        return int(self.state.step)
+
+    def _obs(self, obs: Any) -> tuple[jax.Array, bool]:
+        dtype = jnp.uint8 if self.spec.is_image else jnp.float32
+        x = jnp.asarray(np.asarray(obs), dtype=dtype)
+        single = x.ndim == len(self.spec.obs_shape)
+        return (x[None] if single else x), single
+
+    def act(self, obs: Any) -> np.ndarray:
+        """Deterministic action tanh(mean) for one observation ``(obs_shape)`` or a batch."""
+        x, single = self._obs(obs)
+        a = np.asarray(_act(self.impl, self.params, x))
+        return a[0] if single else a
+
+    def critic(self, obs: Any, action: Any, example: Any) -> np.ndarray:
+        """min over heads of f(s, a, s*) = phi(s, a) . psi(s*), row-wise with broadcasting."""
+        x, single = self._obs(obs)
+        g, _ = self._obs(example)
+        a = jnp.asarray(np.asarray(action), jnp.float32)
+        if single:
+            a = a[None] if a.ndim == 1 else a
+        x, a, g = (jnp.broadcast_to(v, (max(x.shape[0], a.shape[0], g.shape[0]), *v.shape[1:])) for v in (x, a, g))
+        s = np.asarray(_score(self.impl, self.params, x, a, g))
+        return s[0] if single and s.shape[0] == 1 else s
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write a checkpoint that :func:`load_agent` (and training resumption) reads."""
+        return save_checkpoint(path, self.state, self.meta)
+
+    def __repr__(self) -> str:
+        return f"Agent({self.impl.name}, step={self.step}, obs={self.spec.obs_shape}, action_dim={self.spec.action_dim})"
+
+
+def _build(meta: dict[str, Any]) -> AgentBase:
+    agent_cls, cfg_cls = AGENTS[meta["agent"]]
+    return agent_cls(cfg_cls(**meta["config"]), DataSpec.from_dict(meta["spec"]))
+
+
+def load_agent(path: str | os.PathLike[str]) -> Agent:
+    """Rebuild an :class:`Agent` from a checkpoint file or run directory."""
+    meta, raw = read_checkpoint(path)
+    impl = _build(meta)
+    template = impl.init(jax.random.PRNGKey(0))
+    return Agent(impl, restore_state(template, raw), meta)
+
+
+def fit(
+    dataset: Any,
+    config: str | LAEOConfig | None = None,
+    *,
+    steps: int | None = None,
+    seed: int = 0,
+    num_success_examples: int | None = None,
+    eval_every: int = 10_000,
+    eval_episodes: int = 10,
+    eval_seed: int = 10_000,
+    eval_env: Any = None,
+    checkpoint_dir: str | os.PathLike[str] | None = None,
+    checkpoint_every: int = 10_000,
+    resume: bool = True,
+    log_every: int = 100,
+    progress: bool = True,
+    agent: str = "laeo",
+) -> Agent:
+    """Train an agent (LAEO by default) on a ``laeo_data`` :class:`Dataset`.
+
+    Args:
+        dataset: a ``laeo_data.Dataset`` (state or image; images are used when present).
+        config: preset name (``"paper"``, ``"small"``, ...) or a config; ``None`` = ``paper``.
+        steps: total gradient steps (default ``config.steps``).
+        seed: seeds parameter init and every minibatch/actor draw.
+        num_success_examples: use the first N of the dataset's example pool (default: config's,
+            ``None`` = all).
+        eval_every: evaluate every this many steps (and at the end) in ``eval_env`` or, if that is
+            ``None``, the dataset's env when it records one; 0 disables.
+        eval_episodes, eval_seed: episodes per evaluation and the first reset seed.
+        checkpoint_dir: where ``checkpoint.msgpack`` is written (every ``checkpoint_every`` steps
+            and at the end); with ``resume`` an existing checkpoint there is continued
+            bit-for-bit.
+        progress: show a tqdm bar with steps/s and losses.
+        agent: registered agent name (see ``laeo_algo.agents.AGENTS``).
+
+    Raises:
+        laeo_algo.train.NonFiniteLossError: a loss became NaN/inf (the last good checkpoint stays).
+    """
+    agent_cls, cfg_cls = AGENTS[agent]
+    if cfg_cls is LAEOConfig:
+        cfg = get_config(config)
+    else:
+        cfg = config if isinstance(config, cfg_cls) else cfg_cls()
+    n_ex = num_success_examples if num_success_examples is not None else getattr(cfg, "num_success_examples", None)
+    examples = dataset.select_success_examples(n_ex)
+    data = device_data(dataset.train, examples, use_images=dataset.is_image)
+    spec = DataSpec.from_data(data)
+    impl = agent_cls(cfg, spec)
+    total = int(steps if steps is not None else cfg.steps)
+    meta = {
+        "agent": agent,
+        "config": config_to_dict(cfg),
+        "spec": spec.to_dict(),
+        "seed": seed,
+        "num_success_examples": n_ex,
+        "dataset": getattr(dataset, "name", None),
+        "env_id": getattr(dataset, "env_id", None),
+        "env_kwargs": getattr(dataset, "env_kwargs", {}),
+    }
+    meta = json.loads(json.dumps(meta))  # the form it has once read back (tuples -> lists)
+
+    state = impl.init(jax.random.PRNGKey(seed))
+    ckpt = checkpoint_path(checkpoint_dir) if checkpoint_dir is not None else None
+    if ckpt is not None and resume and ckpt.exists():
+        old_meta, raw = read_checkpoint(ckpt)
+        for key in ("agent", "config", "spec", "seed", "num_success_examples"):
+            if old_meta.get(key) != meta[key]:
+                raise ValueError(f"{ckpt}: cannot resume, {key} differs ({old_meta.get(key)!r} vs {meta[key]!r}); use another checkpoint_dir or resume=False")
+        state = restore_state(state, raw)
+
+    eval_fn = None
+    env = eval_env
+    if eval_every > 0 and env is None and getattr(dataset, "env_id", None) is not None:
+        env = dataset.recover_env()
+    if eval_every > 0 and env is not None:
+        def eval_fn(s: TrainState) -> dict[str, Any]:
+            res: EvalResult = evaluate(Agent(impl, s, meta), env, eval_episodes, eval_seed)
+            return {"success_rate": res.success_rate, "stderr": res.stderr}
+
+    state, log = train_loop(
+        impl,
+        state,
+        data,
+        steps=total,
+        steps_per_call=cfg.steps_per_call,
+        eval_fn=eval_fn,
+        eval_every=eval_every,
+        checkpoint_path=ckpt,
+        checkpoint_every=checkpoint_every,
+        checkpoint_meta=lambda s: meta,
+        log_every=log_every,
+        progress=progress,
+    )
+    if env is not None and eval_env is None:
+        env.close()
+    return Agent(impl, state, meta, log)
