@@ -113,8 +113,10 @@ def minari_load_to_arrays(dataset_id: str) -> dict[str, np.ndarray]:
         rew.append(ep.rewards)
         term.append(ep.terminations)
         trunc.append(ep.truncations)
-    return {k: np.concatenate(v) for k, v in
-            dict(obs=obs, act=act, rew=rew, term=term, trunc=trunc).items()}
+    return {
+        k: np.concatenate(v)
+        for k, v in dict(obs=obs, act=act, rew=rew, term=term, trunc=trunc).items()
+    }
 
 
 def timed(fn, repeats: int) -> tuple[float, list[float]]:
@@ -170,10 +172,19 @@ print(json.dumps(dict(mode=mode, load_s=load_s, sample_batch_s=sample_s,
 def measure_memory(path: Path, mode: str, batches: int, batch: int) -> dict:
     env = dict(os.environ)
     if mode == "mmap":  # first call builds the cache; measure a second, steady-state call
-        subprocess.run([sys.executable, "-c", _CHILD, str(path), mode, "1", "1"], env=env,
-                       check=True, capture_output=True)
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(path), mode, str(batches),
-                          str(batch)], env=env, check=True, capture_output=True, text=True)
+        subprocess.run(
+            [sys.executable, "-c", _CHILD, str(path), mode, "1", "1"],
+            env=env,
+            check=True,
+            capture_output=True,
+        )
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(path), mode, str(batches), str(batch)],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -182,8 +193,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smaller sizes (a smoke test)")
     parser.add_argument("--workdir", type=Path, default=None, help="where to put the files")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--print-only", action="store_true",
-                        help="print the table of the last results JSON and exit")
+    parser.add_argument(
+        "--print-only",
+        action="store_true",
+        help="print the table of the last results JSON and exit",
+    )
     args = parser.parse_args()
     if args.print_only:
         print_table(json.loads(RESULTS.read_text()))
@@ -204,12 +218,21 @@ def main() -> None:
     # ---- 1. state dataset: laeo vs Minari --------------------------------------------------
     split = make_state_split(episodes, 50, 25, seed=0)
     examples = SuccessExamples(split.observations[np.flatnonzero(split.success)[:200]])
-    raw_state = sum(a.nbytes for a in (split.observations, split.actions, split.success,
-                                        split.reset_seeds, split.policy_params))
+    raw_state = sum(
+        a.nbytes
+        for a in (
+            split.observations,
+            split.actions,
+            split.success,
+            split.reset_seeds,
+            split.policy_params,
+        )
+    )
     state_path = work / "bench_state-v1.h5"
     t = time.perf_counter()
-    laeo_data.write_dataset(state_path, train=split, success_examples=examples,
-                            metadata={"env_id": "LAEO/FetchPush-v0"})
+    laeo_data.write_dataset(
+        state_path, train=split, success_examples=examples, metadata={"env_id": "LAEO/FetchPush-v0"}
+    )
     write_s = time.perf_counter() - t
     ours = laeo_data.load(state_path, quiet=True)
     load_s, load_all = timed(lambda: laeo_data.load(state_path, quiet=True), args.repeats)
@@ -219,21 +242,28 @@ def main() -> None:
     minari_dir = work / "minari" / "bench" / "state-v0"
     arrays = minari_load_to_arrays("bench/state-v0")
     assert np.array_equal(arrays["obs"].reshape(-1, 25), ours.train.observations)
-    minari_s, minari_all = timed(lambda: minari_load_to_arrays("bench/state-v0"),
-                                 max(1, args.repeats))
+    minari_s, minari_all = timed(
+        lambda: minari_load_to_arrays("bench/state-v0"), max(1, args.repeats)
+    )
     verify_s, _ = timed(lambda: laeo_data.verify(state_path), 1)
     uncompressed = work / "bench_state_raw-v1.h5"
-    laeo_data.write_dataset(uncompressed, train=split, success_examples=examples,
-                            compression=None)
+    laeo_data.write_dataset(uncompressed, train=split, success_examples=examples, compression=None)
     results["state"] = {
-        "episodes": episodes, "transitions": int(split.num_transitions), "obs_dim": 25,
-        "raw_bytes": raw_state, "file_bytes": state_path.stat().st_size,
+        "episodes": episodes,
+        "transitions": int(split.num_transitions),
+        "obs_dim": 25,
+        "raw_bytes": raw_state,
+        "file_bytes": state_path.stat().st_size,
         "file_bytes_uncompressed": uncompressed.stat().st_size,
         "minari_bytes": dir_size(minari_dir),
-        "laeo_write_s": write_s, "laeo_load_s": load_s, "laeo_load_all_s": load_all,
+        "laeo_write_s": write_s,
+        "laeo_load_s": load_s,
+        "laeo_load_all_s": load_all,
         "laeo_verify_s": verify_s,
-        "minari_write_s": minari_write_s, "minari_load_s": minari_s,
-        "minari_load_all_s": minari_all, "speedup": minari_s / load_s,
+        "minari_write_s": minari_write_s,
+        "minari_load_s": minari_s,
+        "minari_load_all_s": minari_all,
+        "speedup": minari_s / load_s,
     }
 
     # ---- 2. image dataset: size ----------------------------------------------------------
@@ -249,16 +279,24 @@ def main() -> None:
     for comp in ("gzip", "lzf", None):
         p = work / f"bench_image_small_{comp}-v1.h5"
         t = time.perf_counter()
-        laeo_data.write_dataset(p, train=small, success_examples=SuccessExamples(
-            small.observations[:10], images=small.images[:10]), compression=comp)
+        laeo_data.write_dataset(
+            p,
+            train=small,
+            success_examples=SuccessExamples(small.observations[:10], images=small.images[:10]),
+            compression=comp,
+        )
         w = time.perf_counter() - t
         r, _ = timed(lambda p=p: laeo_data.load(p, lazy=False, quiet=True), args.repeats)
         sizes[str(comp)] = {"file_bytes": p.stat().st_size, "write_s": w, "load_s": r}
     raw_images = int(isplit.images.nbytes)
     results["images"] = {
-        "source": source, "episodes": image_episodes, "frames": len(isplit.images),
-        "raw_image_bytes": raw_images, "file_bytes": image_path.stat().st_size,
-        "write_s": image_write_s, "small_set_raw_image_bytes": int(small.images.nbytes),
+        "source": source,
+        "episodes": image_episodes,
+        "frames": len(isplit.images),
+        "raw_image_bytes": raw_images,
+        "file_bytes": image_path.stat().st_size,
+        "write_s": image_write_s,
+        "small_set_raw_image_bytes": int(small.images.nbytes),
         "small_set_by_compression": sizes,
     }
     del isplit, small, frames
@@ -283,29 +321,43 @@ def print_table(r: dict) -> None:
     mb = 1e6
     print(f"\nState dataset: {s['episodes']} episodes, {s['transitions']} transitions, 25-D obs")
     print(f"  {'':28s}{'laeo v1':>12s}{'Minari':>12s}")
-    print(f"  {'load into arrays (s)':28s}{s['laeo_load_s']:12.3f}{s['minari_load_s']:12.3f}"
-          f"   ({s['speedup']:.0f}x faster)")
+    print(
+        f"  {'load into arrays (s)':28s}{s['laeo_load_s']:12.3f}{s['minari_load_s']:12.3f}"
+        f"   ({s['speedup']:.0f}x faster)"
+    )
     print(f"  {'write (s)':28s}{s['laeo_write_s']:12.3f}{s['minari_write_s']:12.3f}")
-    print(f"  {'size on disk (MB)':28s}{s['file_bytes'] / mb:12.1f}{s['minari_bytes'] / mb:12.1f}"
-          f"   raw arrays {s['raw_bytes'] / mb:.1f} MB, uncompressed file "
-          f"{s['file_bytes_uncompressed'] / mb:.1f} MB")
+    print(
+        f"  {'size on disk (MB)':28s}{s['file_bytes'] / mb:12.1f}{s['minari_bytes'] / mb:12.1f}"
+        f"   raw arrays {s['raw_bytes'] / mb:.1f} MB, uncompressed file "
+        f"{s['file_bytes_uncompressed'] / mb:.1f} MB"
+    )
     print(f"  {'verify (s)':28s}{s['laeo_verify_s']:12.3f}")
     print(f"\nImage dataset ({im['source']}): {im['frames']} frames 64x64x3")
-    print(f"  raw images {im['raw_image_bytes'] / mb:.0f} MB -> file {im['file_bytes'] / mb:.0f}"
-          f" MB ({im['raw_image_bytes'] / im['file_bytes']:.1f}x), write {im['write_s']:.1f} s")
+    print(
+        f"  raw images {im['raw_image_bytes'] / mb:.0f} MB -> file {im['file_bytes'] / mb:.0f}"
+        f" MB ({im['raw_image_bytes'] / im['file_bytes']:.1f}x), write {im['write_s']:.1f} s"
+    )
     raw_small = im["small_set_raw_image_bytes"]
     for comp, v in im["small_set_by_compression"].items():
-        print(f"  small set {comp:>5s}: {raw_small / v['file_bytes']:5.2f}x smaller than raw, "
-              f"write {v['write_s']:.2f} s, load {v['load_s']:.3f} s")
+        print(
+            f"  small set {comp:>5s}: {raw_small / v['file_bytes']:5.2f}x smaller than raw, "
+            f"write {v['write_s']:.2f} s, load {v['load_s']:.3f} s"
+        )
     print("\nPeak memory, image dataset, load + 20 random batches of 256 frames")
-    print(f"  {'mode':10s}{'peak RSS MB':>12s}{'after import':>13s}{'peak anon':>10s}"
-          f"{'file MB':>9s}{'load s':>9s}{'batch ms':>10s}")
+    print(
+        f"  {'mode':10s}{'peak RSS MB':>12s}{'after import':>13s}{'peak anon':>10s}"
+        f"{'file MB':>9s}{'load s':>9s}{'batch ms':>10s}"
+    )
     for mode, v in mem.items():
-        print(f"  {mode:10s}{v['peak_rss_mb']:12.0f}{v['import_rss_mb']:13.0f}"
-              f"{v['peak_anon_after_load_mb']:10.0f}{v['end_rss_file_mb']:9.0f}"
-              f"{v['load_s']:9.3f}{v['sample_batch_s'] * 1e3:10.2f}")
-    print("  (peak RSS = VmHWM; peak anon = private memory after load; file MB = file-backed pages "
-          "mapped at the end:\n   the mmap cache's pages are shared page cache, reclaimable)")
+        print(
+            f"  {mode:10s}{v['peak_rss_mb']:12.0f}{v['import_rss_mb']:13.0f}"
+            f"{v['peak_anon_after_load_mb']:10.0f}{v['end_rss_file_mb']:9.0f}"
+            f"{v['load_s']:9.3f}{v['sample_batch_s'] * 1e3:10.2f}"
+        )
+    print(
+        "  (peak RSS = VmHWM; peak anon = private memory after load; file MB = file-backed pages "
+        "mapped at the end:\n   the mmap cache's pages are shared page cache, reclaimable)"
+    )
 
 
 if __name__ == "__main__":

@@ -27,7 +27,9 @@ def _act(impl: AgentBase, params: Any, obs: jax.Array) -> jax.Array:
 
 
 @partial(jax.jit, static_argnums=0)
-def _score(impl: AgentBase, params: Any, obs: jax.Array, action: jax.Array, example: jax.Array) -> jax.Array:
+def _score(
+    impl: AgentBase, params: Any, obs: jax.Array, action: jax.Array, example: jax.Array
+) -> jax.Array:
     return impl.score(params, obs, action, example)
 
 
@@ -37,7 +39,13 @@ class Agent:
     Inputs may be a single observation or a batch (leading dims); outputs are numpy.
     """
 
-    def __init__(self, impl: AgentBase, state: TrainState, meta: dict[str, Any] | None = None, log: TrainLog | None = None) -> None:
+    def __init__(
+        self,
+        impl: AgentBase,
+        state: TrainState,
+        meta: dict[str, Any] | None = None,
+        log: TrainLog | None = None,
+    ) -> None:
         self.impl = impl
         self.state = state
         self.meta = dict(meta or {})
@@ -78,7 +86,10 @@ class Agent:
         a = jnp.asarray(np.asarray(action), jnp.float32)
         if single:
             a = a[None] if a.ndim == 1 else a
-        x, a, g = (jnp.broadcast_to(v, (max(x.shape[0], a.shape[0], g.shape[0]), *v.shape[1:])) for v in (x, a, g))
+        x, a, g = (
+            jnp.broadcast_to(v, (max(x.shape[0], a.shape[0], g.shape[0]), *v.shape[1:]))
+            for v in (x, a, g)
+        )
         s = np.asarray(_score(self.impl, self.params, x, a, g))
         return s[0] if single and s.shape[0] == 1 else s
 
@@ -147,7 +158,11 @@ def fit(
         cfg = get_config(config)
     else:
         cfg = config if isinstance(config, cfg_cls) else cfg_cls()
-    n_ex = num_success_examples if num_success_examples is not None else getattr(cfg, "num_success_examples", None)
+    n_ex = (
+        num_success_examples
+        if num_success_examples is not None
+        else getattr(cfg, "num_success_examples", None)
+    )
     examples = dataset.select_success_examples(n_ex)
     data = device_data(dataset.train, examples, use_images=dataset.is_image)
     spec = DataSpec.from_data(data)
@@ -171,7 +186,9 @@ def fit(
         old_meta, raw = read_checkpoint(ckpt)
         for key in ("agent", "config", "spec", "seed", "num_success_examples"):
             if old_meta.get(key) != meta[key]:
-                raise ValueError(f"{ckpt}: cannot resume, {key} differs ({old_meta.get(key)!r} vs {meta[key]!r}); use another checkpoint_dir or resume=False")
+                raise ValueError(
+                    f"{ckpt}: cannot resume, {key} differs ({old_meta.get(key)!r} vs {meta[key]!r}); use another checkpoint_dir or resume=False"
+                )
         state = restore_state(state, raw)
 
     eval_fn = None
@@ -179,6 +196,7 @@ def fit(
     if eval_every > 0 and env is None and getattr(dataset, "env_id", None) is not None:
         env = dataset.recover_env()
     if eval_every > 0 and env is not None:
+
         def eval_fn(s: TrainState) -> dict[str, Any]:
             res: EvalResult = evaluate(Agent(impl, s, meta), env, eval_episodes, eval_seed)
             return {"success_rate": res.success_rate, "stderr": res.stderr}

@@ -32,7 +32,9 @@ def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, An
     """Write ``state`` + JSON-able ``meta`` atomically (temp file in the same dir, then rename)."""
     target = checkpoint_path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    state_dict = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(jax.device_get(state)))
+    state_dict = jax.tree_util.tree_map(
+        np.asarray, flax.serialization.to_state_dict(jax.device_get(state))
+    )
     blob = flax.serialization.msgpack_serialize(
         {"format": FORMAT, "version": VERSION, "meta": json.dumps(meta), "state": state_dict}
     )

@@ -30,7 +30,16 @@ def _train(args: argparse.Namespace) -> None:
         checkpoint_every=args.checkpoint_every,
         progress=not args.no_progress,
     )
-    (out / "train_log.json").write_text(json.dumps({"metrics": agent.log.metrics, "evals": agent.log.evals, "steps_per_second": agent.log.steps_per_second}, indent=1))
+    (out / "train_log.json").write_text(
+        json.dumps(
+            {
+                "metrics": agent.log.metrics,
+                "evals": agent.log.evals,
+                "steps_per_second": agent.log.steps_per_second,
+            },
+            indent=1,
+        )
+    )
     print(f"trained {agent.step} steps; checkpoint in {out}")
 
 
@@ -48,8 +57,15 @@ def _eval(args: argparse.Namespace) -> None:
         res = laeo_algo.evaluate(agent, env, args.episodes, args.seed)
     finally:
         env.close()
-    summary = {"checkpoint": str(args.checkpoint), "env_id": env_id, "step": agent.step, **res.summary()}
-    print(f"{env_id}: success_rate={res.success_rate:.3f} ± {res.stderr:.3f} over {res.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
+    summary = {
+        "checkpoint": str(args.checkpoint),
+        "env_id": env_id,
+        "step": agent.step,
+        **res.summary(),
+    }
+    print(
+        f"{env_id}: success_rate={res.success_rate:.3f} ± {res.stderr:.3f} over {res.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
 
@@ -57,7 +73,9 @@ def _eval(args: argparse.Namespace) -> None:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="laeo", description="Offline example-based control (LAEO).")
     sub = p.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="train LAEO on a dataset (name or .h5 path, via laeo_data.load)")
+    t = sub.add_parser(
+        "train", help="train LAEO on a dataset (name or .h5 path, via laeo_data.load)"
+    )
     t.add_argument("dataset")
     t.add_argument("--preset", default="paper", choices=sorted(PRESETS))
     t.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
@@ -72,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="evaluate a checkpoint (any-step success rate)")
     e.add_argument("checkpoint")
-    e.add_argument("--env", default=None, help="gymnasium id (default: the one recorded at training)")
+    e.add_argument(
+        "--env", default=None, help="gymnasium id (default: the one recorded at training)"
+    )
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--seed", type=int, default=10_000)
     e.add_argument("--json", default=None, help="also write the result as JSON here")

@@ -69,7 +69,9 @@ class LAEOConfig:
 
     def __post_init__(self) -> None:
         if self.actor_variant not in ("jensen", "logsumexp"):
-            raise ValueError(f"actor_variant must be 'jensen' or 'logsumexp', got {self.actor_variant!r}")
+            raise ValueError(
+                f"actor_variant must be 'jensen' or 'logsumexp', got {self.actor_variant!r}"
+            )
         if self.conv_impl not in ("auto", "xla", "im2col"):
             raise ValueError(f"conv_impl must be 'auto', 'xla' or 'im2col', got {self.conv_impl!r}")
         if not 0.0 < self.discount < 1.0:

@@ -65,7 +65,9 @@ def evaluate(
     truncation (the env's time limit) or ``max_steps``; success is ``info["is_success"]`` after
     any action (the reset state does not count: the policy has to reach success).
     """
-    policy: Callable[[Any], Any] = agent_or_policy.act if hasattr(agent_or_policy, "act") else agent_or_policy
+    policy: Callable[[Any], Any] = (
+        agent_or_policy.act if hasattr(agent_or_policy, "act") else agent_or_policy
+    )
     own = isinstance(env, str)
     env_obj = make_env(env) if own else env
     seeds = np.arange(seed, seed + episodes, dtype=np.int64)

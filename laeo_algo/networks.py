@@ -78,16 +78,23 @@ class ConvTorso(nn.Module):
             impl = "im2col" if jax.default_backend() == "cpu" else "xla"
         for i, (feat, k, s) in enumerate(self.layers):
             if impl == "im2col":
-                kern = self.param(f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat))
+                kern = self.param(
+                    f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat)
+                )
                 bias = self.param(f"conv{i}_bias", zeros, (feat,))
                 x = conv_im2col(x, kern, bias, s)
             else:
                 # Same parameter names/shapes as the im2col path, so the two are interchangeable.
-                kern = self.param(f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat))
+                kern = self.param(
+                    f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat)
+                )
                 bias = self.param(f"conv{i}_bias", zeros, (feat,))
-                x = jax.lax.conv_general_dilated(
-                    x, kern, (s, s), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
-                ) + bias
+                x = (
+                    jax.lax.conv_general_dilated(
+                        x, kern, (s, s), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+                    )
+                    + bias
+                )
             x = nn.relu(x)
         return x.reshape((*lead, -1))
 

@@ -34,7 +34,9 @@ class TrainLog:
 
 
 @partial(jax.jit, static_argnums=(0, 3), donate_argnums=(1,))
-def run_steps(agent: AgentBase, state: TrainState, data: DeviceData, n: int) -> tuple[TrainState, dict[str, jax.Array]]:
+def run_steps(
+    agent: AgentBase, state: TrainState, data: DeviceData, n: int
+) -> tuple[TrainState, dict[str, jax.Array]]:
     """``n`` gradient steps in one jitted call (``lax.scan``); metrics stacked per step.
 
     ``data`` is an argument, not a closure constant, so the dataset is not baked into the
@@ -82,7 +84,14 @@ def train_loop(
         if checkpoint_path is not None:
             save_checkpoint(checkpoint_path, s, meta_fn(s))
 
-    bar = tqdm(total=steps, initial=step, unit="step", disable=not progress, dynamic_ncols=True, smoothing=0.1)
+    bar = tqdm(
+        total=steps,
+        initial=step,
+        unit="step",
+        disable=not progress,
+        dynamic_ncols=True,
+        smoothing=0.1,
+    )
     t_start, step_start, pending = None, step, []
     try:
         while step < steps:
@@ -93,8 +102,14 @@ def train_loop(
                 bad = ~np.isfinite(values)
                 if bad.any() and "loss" in name:
                     first = step + int(np.argmax(bad)) + 1
-                    where = f"the last good checkpoint is {checkpoint_path}" if checkpoint_path else "no checkpoint was written"
-                    raise NonFiniteLossError(f"{name} became {values[bad][0]} at step {first}; training stopped ({where})")
+                    where = (
+                        f"the last good checkpoint is {checkpoint_path}"
+                        if checkpoint_path
+                        else "no checkpoint was written"
+                    )
+                    raise NonFiniteLossError(
+                        f"{name} became {values[bad][0]} at step {first}; training stopped ({where})"
+                    )
             if t_start is None:  # exclude compilation from the throughput figure
                 t_start, step_start = time.perf_counter(), step + n
             prev, step = step, step + n
@@ -104,11 +119,22 @@ def train_loop(
                 mean = {k: float(np.mean([p[k] for p in pending])) for k in pending[0]}
                 pending = []
                 log.metrics.append({"step": step, **mean})
-                bar.set_postfix({k: f"{mean[k]:.3g}" for k in mean if k in ("critic_loss", "actor_loss", "critic_acc", "q")})
-            if eval_fn is not None and (_crossed(prev, step, eval_every) or (eval_every > 0 and step == steps)):
+                bar.set_postfix(
+                    {
+                        k: f"{mean[k]:.3g}"
+                        for k in mean
+                        if k in ("critic_loss", "actor_loss", "critic_acc", "q")
+                    }
+                )
+            if eval_fn is not None and (
+                _crossed(prev, step, eval_every) or (eval_every > 0 and step == steps)
+            ):
                 result = {"step": step, **eval_fn(state)}
                 log.evals.append(result)
-                bar.write(f"step {step}: " + ", ".join(f"{k}={v:.3g}" for k, v in result.items() if isinstance(v, float)))
+                bar.write(
+                    f"step {step}: "
+                    + ", ".join(f"{k}={v:.3g}" for k, v in result.items() if isinstance(v, float))
+                )
             if _crossed(prev, step, checkpoint_every) or step == steps:
                 save(state)
     finally:

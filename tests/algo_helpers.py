@@ -44,7 +44,9 @@ class PointEnv(gym.Env):
         return self.x.copy(), float(s), False, self.t >= self.horizon, {"is_success": s}
 
 
-def random_episodes(rng: np.random.Generator, n: int, horizon: int = 30, images: bool = False) -> list[dict]:
+def random_episodes(
+    rng: np.random.Generator, n: int, horizon: int = 30, images: bool = False
+) -> list[dict]:
     """Uniform-random-action episodes of PointEnv (optionally with tiny fake images)."""
     eps = []
     for _ in range(n):
@@ -75,7 +77,13 @@ def render(obs: np.ndarray, size: int = 16) -> np.ndarray:
     return img
 
 
-def point_dataset(seed: int = 0, episodes: int = 200, horizon: int = 30, images: bool = False, n_examples: int = 50) -> Dataset:
+def point_dataset(
+    seed: int = 0,
+    episodes: int = 200,
+    horizon: int = 30,
+    images: bool = False,
+    n_examples: int = 50,
+) -> Dataset:
     """Random-behaviour PointEnv dataset with success examples sampled inside the goal disc."""
     rng = np.random.default_rng(seed)
     train = concat_episodes(random_episodes(rng, episodes, horizon, images))
@@ -84,4 +92,6 @@ def point_dataset(seed: int = 0, episodes: int = 200, horizon: int = 30, images:
     r = RADIUS * 0.8 * np.sqrt(rng.uniform(0, 1, n_examples))
     ex = (GOAL + np.stack([r * np.cos(ang), r * np.sin(ang)], 1)).astype(np.float32)
     examples = SuccessExamples(observations=ex, images=render(ex) if images else None)
-    return Dataset(train=train, val=val, success_examples=examples, metadata={"dataset_name": "point"})
+    return Dataset(
+        train=train, val=val, success_examples=examples, metadata={"dataset_name": "point"}
+    )

@@ -17,8 +17,18 @@ from laeo_algo.sampler import Batch
 
 
 @functools.lru_cache
-def _agent(variant: str = "jensen", obs_dim: int = 3, act_dim: int = 2, n_ex: int = 5, heads: int = 2) -> LAEOAgent:
-    cfg = get_config("small", critic_hidden=(16,), repr_dim=8, actor_hidden=(16,), num_critics=heads, actor_variant=variant, batch_size=6)
+def _agent(
+    variant: str = "jensen", obs_dim: int = 3, act_dim: int = 2, n_ex: int = 5, heads: int = 2
+) -> LAEOAgent:
+    cfg = get_config(
+        "small",
+        critic_hidden=(16,),
+        repr_dim=8,
+        actor_hidden=(16,),
+        num_critics=heads,
+        actor_variant=variant,
+        batch_size=6,
+    )
     return LAEOAgent(cfg, DataSpec((obs_dim,), act_dim, False, n_ex))
 
 
@@ -49,8 +59,15 @@ def _np_mlp(p: dict, x: np.ndarray) -> np.ndarray:
 
 
 def _np_heads(params: dict, name: str, x: np.ndarray, heads: int) -> list[np.ndarray]:
-    tree = params["params"][name]["MLP_0"] if "MLP_0" in params["params"][name] else params["params"][name]
-    return [_np_mlp(jax.tree_util.tree_map(lambda a, h=h: np.asarray(a)[h], tree), x) for h in range(heads)]
+    tree = (
+        params["params"][name]["MLP_0"]
+        if "MLP_0" in params["params"][name]
+        else params["params"][name]
+    )
+    return [
+        _np_mlp(jax.tree_util.tree_map(lambda a, h=h: np.asarray(a)[h], tree), x)
+        for h in range(heads)
+    ]
 
 
 def test_critic_loss_matches_numpy() -> None:
@@ -66,7 +83,10 @@ def test_critic_loss_matches_numpy() -> None:
     for phi, psi in zip(phis, psis, strict=True):
         logits = phi @ psi.T  # logits[i, j] = f(s_i, a_i, s_f,j)
         labels = np.eye(len(obs))
-        bce = -(labels * np.log(1 / (1 + np.exp(-logits))) + (1 - labels) * np.log(1 - 1 / (1 + np.exp(-logits))))
+        bce = -(
+            labels * np.log(1 / (1 + np.exp(-logits)))
+            + (1 - labels) * np.log(1 - 1 / (1 + np.exp(-logits)))
+        )
         per_head.append(bce.mean())
     np.testing.assert_allclose(float(loss), np.mean(per_head), rtol=1e-5, atol=1e-6)
     assert float(metrics["critic_loss"]) == float(loss)
@@ -74,7 +94,9 @@ def test_critic_loss_matches_numpy() -> None:
 
 def test_critic_loss_known_value() -> None:
     # logits 0 everywhere -> log 2; perfect separation -> ~0.
-    assert float(critic_loss_from_logits(jnp.zeros((2, 4, 4)))) == pytest.approx(np.log(2), rel=1e-6)
+    assert float(critic_loss_from_logits(jnp.zeros((2, 4, 4)))) == pytest.approx(
+        np.log(2), rel=1e-6
+    )
     big = 50.0 * (2 * jnp.eye(4) - 1)
     assert float(critic_loss_from_logits(big[None])) < 1e-10
 
@@ -85,12 +107,16 @@ def test_logsumexp_variant_equals_definition() -> None:
     cp = state.params["critic"]
     batch = _batch(1)
     ex = jax.random.normal(jax.random.PRNGKey(2), (7, 3))
-    q = jax.jit(lambda cp, o, a, e: q_values(agent.critic, cp, o, a, e, "logsumexp"))(cp, batch.obs, batch.actions, ex)
+    q = jax.jit(lambda cp, o, a, e: q_values(agent.critic, cp, o, a, e, "logsumexp"))(
+        cp, batch.obs, batch.actions, ex
+    )
     # Definition: min_h logsumexp_k f_h(s_i, a_i, s*_k), by explicit loops over rows and examples.
     f = jax.jit(agent.critic.apply)
     want = np.zeros(6)
     for i in range(6):
-        per_head = np.stack([np.asarray(f(cp, batch.obs[i], batch.actions[i], ex[k])) for k in range(7)], -1)  # (H, N)
+        per_head = np.stack(
+            [np.asarray(f(cp, batch.obs[i], batch.actions[i], ex[k])) for k in range(7)], -1
+        )  # (H, N)
         want[i] = np.min(np.log(np.sum(np.exp(per_head.astype(np.float64)), -1)))
     np.testing.assert_allclose(np.asarray(q), want, rtol=1e-5, atol=1e-5)
 
@@ -114,12 +140,20 @@ def test_actor_loss_gives_no_critic_gradient(variant: str) -> None:
     batch, ex = _batch(), jax.random.normal(jax.random.PRNGKey(3), (5, 3))
 
     def f(critic_params):
-        return agent.actor_loss(state.params["actor"], critic_params, batch, ex, jax.random.PRNGKey(4))[0]
+        return agent.actor_loss(
+            state.params["actor"], critic_params, batch, ex, jax.random.PRNGKey(4)
+        )[0]
 
     g = jax.jit(jax.grad(f))(state.params["critic"])
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree_util.tree_leaves(g))
     # ...while the actor does get a gradient through q (not only through the BC term).
-    ga = jax.jit(jax.grad(lambda ap: agent.actor_loss(ap, state.params["critic"], batch, ex, jax.random.PRNGKey(4))[0]))(state.params["actor"])
+    ga = jax.jit(
+        jax.grad(
+            lambda ap: agent.actor_loss(
+                ap, state.params["critic"], batch, ex, jax.random.PRNGKey(4)
+            )[0]
+        )
+    )(state.params["actor"])
     assert any(float(jnp.abs(x).max()) > 0 for x in jax.tree_util.tree_leaves(ga))
 
 
@@ -131,12 +165,16 @@ def test_update_critic_grads_equal_pure_critic_loss_grads() -> None:
 
     def total(params):
         c, _, h = agent.critic_loss(params["critic"], batch)
-        a, _ = agent.actor_loss(params["actor"], params["critic"], batch, ex, jax.random.PRNGKey(4), h)
+        a, _ = agent.actor_loss(
+            params["actor"], params["critic"], batch, ex, jax.random.PRNGKey(4), h
+        )
         return c + a
 
     g_joint = jax.jit(jax.grad(total))(state.params)["critic"]
     g_critic = jax.jit(jax.grad(lambda cp: agent.critic_loss(cp, batch)[0]))(state.params["critic"])
-    for a, b in zip(jax.tree_util.tree_leaves(g_joint), jax.tree_util.tree_leaves(g_critic), strict=True):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(g_joint), jax.tree_util.tree_leaves(g_critic), strict=True
+    ):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)
 
 
@@ -144,7 +182,9 @@ def test_actor_loss_formula() -> None:
     agent = _agent("jensen")
     state = _init(agent)
     batch, ex = _batch(), jax.random.normal(jax.random.PRNGKey(3), (5, 3))
-    loss, m = jax.jit(agent.actor_loss)(state.params["actor"], state.params["critic"], batch, ex, jax.random.PRNGKey(4))
+    loss, m = jax.jit(agent.actor_loss)(
+        state.params["actor"], state.params["critic"], batch, ex, jax.random.PRNGKey(4)
+    )
     assert float(loss) == pytest.approx(0.5 * float(m["bc_nll"]) - 0.5 * float(m["q"]), rel=1e-5)
 
 
@@ -153,7 +193,12 @@ def test_tanh_gaussian_log_prob_and_saturation() -> None:
     a = jnp.array([[0.4, -0.7]])
     u = np.arctanh(np.asarray(a, np.float64))
     mu, sd = np.array([0.3, -0.2]), np.array([0.5, 1.2])
-    want = np.sum(-0.5 * ((u - mu) / sd) ** 2 - np.log(sd) - 0.5 * np.log(2 * np.pi) - np.log(1 - np.tanh(u) ** 2))
+    want = np.sum(
+        -0.5 * ((u - mu) / sd) ** 2
+        - np.log(sd)
+        - 0.5 * np.log(2 * np.pi)
+        - np.log(1 - np.tanh(u) ** 2)
+    )
     assert float(d.log_prob(a)[0]) == pytest.approx(want, rel=1e-5)
     # Saturated dataset actions (exactly +-1) stay finite thanks to the 0.999 clip.
     assert np.isfinite(float(d.log_prob(jnp.array([[1.0, -1.0]]))[0]))
@@ -183,10 +228,20 @@ def test_im2col_torso_equals_xla_conv(layers) -> None:
 
 
 def test_image_critic_shares_one_torso() -> None:
-    cfg = get_config("small", critic_hidden=(16,), repr_dim=8, actor_hidden=(16,), conv_layers=((4, 4, 2),))
+    cfg = get_config(
+        "small", critic_hidden=(16,), repr_dim=8, actor_hidden=(16,), conv_layers=((4, 4, 2),)
+    )
     agent = LAEOAgent(cfg, DataSpec((16, 16, 1), 2, True, 3))
     state = _init(agent)
-    critic_convs = [k for k in jax.tree_util.tree_flatten_with_path(state.params["critic"])[0] if "conv" in jax.tree_util.keystr(k[0])]
-    assert len(critic_convs) == 2  # one kernel + one bias: a single torso for state, future and both heads
+    critic_convs = [
+        k
+        for k in jax.tree_util.tree_flatten_with_path(state.params["critic"])[0]
+        if "conv" in jax.tree_util.keystr(k[0])
+    ]
+    assert (
+        len(critic_convs) == 2
+    )  # one kernel + one bias: a single torso for state, future and both heads
     assert "encoder" in state.params["critic"]["params"]
-    assert any("Encoder" in k or "encoder" in k for k in state.params["actor"]["params"])  # actor's own torso
+    assert any(
+        "Encoder" in k or "encoder" in k for k in state.params["actor"]["params"]
+    )  # actor's own torso

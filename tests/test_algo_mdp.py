@@ -19,7 +19,14 @@ import laeo_algo
 def trained():
     ds = point_dataset(seed=0, episodes=200, horizon=30, n_examples=50)
     cfg = laeo_algo.get_config(
-        "small", critic_hidden=(128, 128), actor_hidden=(128, 128), repr_dim=32, actor_lr=1e-3, critic_lr=1e-3, batch_size=256, steps_per_call=50
+        "small",
+        critic_hidden=(128, 128),
+        actor_hidden=(128, 128),
+        repr_dim=32,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        batch_size=256,
+        steps_per_call=50,
     )
     return ds, laeo_algo.fit(ds, cfg, steps=1500, seed=0, eval_every=0, progress=False)
 
@@ -43,7 +50,12 @@ def test_critic_ranks_goal_direction_highest(trained) -> None:
 def test_policy_beats_behaviour(trained) -> None:
     _, agent = trained
     rng = np.random.default_rng(0)
-    behaviour = laeo_algo.evaluate(lambda o: rng.uniform(-1, 1, 2), PointEnv(50), episodes=50, seed=100)
+    behaviour = laeo_algo.evaluate(
+        lambda o: rng.uniform(-1, 1, 2), PointEnv(50), episodes=50, seed=100
+    )
     learned = laeo_algo.evaluate(agent, PointEnv(50), episodes=50, seed=100)
     assert learned.success_rate >= 0.6, learned.success_rate
-    assert learned.success_rate >= behaviour.success_rate + 0.35, (learned.success_rate, behaviour.success_rate)
+    assert learned.success_rate >= behaviour.success_rate + 0.35, (
+        learned.success_rate,
+        behaviour.success_rate,
+    )

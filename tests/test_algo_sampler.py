@@ -18,13 +18,21 @@ def _split(lengths: list[int], seed: int = 0):
     for e, t in enumerate(lengths):
         # observation = (episode id, step) so every sampled row can be decoded exactly.
         obs = np.stack([np.full(t + 1, e), np.arange(t + 1)], 1).astype(np.float32)
-        eps.append({"observations": obs, "actions": rng.uniform(-1, 1, (t, 2)), "success": np.zeros(t + 1, bool)})
+        eps.append(
+            {
+                "observations": obs,
+                "actions": rng.uniform(-1, 1, (t, 2)),
+                "success": np.zeros(t + 1, bool),
+            }
+        )
     return concat_episodes(eps)
 
 
 def _data(lengths: list[int]):
     split = _split(lengths)
-    return device_data(split, SuccessExamples(np.zeros((3, 2), np.float32)), use_images=False), split
+    return device_data(
+        split, SuccessExamples(np.zeros((3, 2), np.float32)), use_images=False
+    ), split
 
 
 @pytest.mark.parametrize("horizon", [1, 7, 50, 300])
@@ -62,7 +70,9 @@ def test_batch_futures_same_episode_and_law() -> None:
         k = fut[:, 1] - obs[:, 1]
         assert np.all(k == np.asarray(b.offset))
         t_len = np.asarray(split.lengths)[ep]
-        assert np.all(k >= 1) and np.all(fut[:, 1] <= t_len), "future beyond the episode's final observation"
+        assert np.all(k >= 1) and np.all(fut[:, 1] <= t_len), (
+            "future beyond the episode's final observation"
+        )
         # Action row is the action taken at the sampled step.
         act_idx = np.asarray(split.act_starts)[ep] + obs[:, 1].astype(int)
         np.testing.assert_array_equal(np.asarray(b.actions), split.actions[act_idx])
@@ -93,7 +103,12 @@ def test_start_index_uniform_over_transitions() -> None:
     # With replacement the start is exactly uniform over transitions: long episodes proportionally
     # more often.
     data, _ = _data([40] * 50 + [10] * 50)
-    eps = np.concatenate([np.asarray(sample_batch(jax.random.PRNGKey(i), data, 512, 0.99, False).episode) for i in range(20)])
+    eps = np.concatenate(
+        [
+            np.asarray(sample_batch(jax.random.PRNGKey(i), data, 512, 0.99, False).episode)
+            for i in range(20)
+        ]
+    )
     frac_long = np.mean(eps < 50)
     assert abs(frac_long - 0.8) < 0.02
 

@@ -13,7 +13,13 @@ from laeo_algo.checkpoint import read_checkpoint
 from laeo_algo.train import NonFiniteLossError, train_loop
 
 TINY = laeo_algo.get_config(
-    "small", critic_hidden=(32, 32), repr_dim=16, actor_hidden=(32, 32), batch_size=32, image_batch_size=16, steps_per_call=10,
+    "small",
+    critic_hidden=(32, 32),
+    repr_dim=16,
+    actor_hidden=(32, 32),
+    batch_size=32,
+    image_batch_size=16,
+    steps_per_call=10,
     conv_layers=((4, 4, 2),),
 )
 
@@ -24,20 +30,59 @@ def ds():
 
 
 def _leaves(agent):
-    return jax.tree_util.tree_leaves(jax.device_get((agent.state.params, agent.state.opt_state, agent.state.step, agent.state.rng)))
+    return jax.tree_util.tree_leaves(
+        jax.device_get(
+            (agent.state.params, agent.state.opt_state, agent.state.step, agent.state.rng)
+        )
+    )
 
 
 def test_resume_is_bit_for_bit(ds, tmp_path) -> None:
-    full = laeo_algo.fit(ds, TINY, steps=40, seed=3, checkpoint_dir=tmp_path / "a", checkpoint_every=20, eval_every=0, progress=False)
-    laeo_algo.fit(ds, TINY, steps=20, seed=3, checkpoint_dir=tmp_path / "b", checkpoint_every=20, eval_every=0, progress=False)
+    full = laeo_algo.fit(
+        ds,
+        TINY,
+        steps=40,
+        seed=3,
+        checkpoint_dir=tmp_path / "a",
+        checkpoint_every=20,
+        eval_every=0,
+        progress=False,
+    )
+    laeo_algo.fit(
+        ds,
+        TINY,
+        steps=20,
+        seed=3,
+        checkpoint_dir=tmp_path / "b",
+        checkpoint_every=20,
+        eval_every=0,
+        progress=False,
+    )
     assert read_checkpoint(tmp_path / "b")[1]["step"] == 20
-    resumed = laeo_algo.fit(ds, TINY, steps=40, seed=3, checkpoint_dir=tmp_path / "b", checkpoint_every=20, eval_every=0, progress=False)
+    resumed = laeo_algo.fit(
+        ds,
+        TINY,
+        steps=40,
+        seed=3,
+        checkpoint_dir=tmp_path / "b",
+        checkpoint_every=20,
+        eval_every=0,
+        progress=False,
+    )
     assert resumed.step == full.step == 40
     for a, b in zip(_leaves(full), _leaves(resumed), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # A different config refuses to resume from that checkpoint.
     with pytest.raises(ValueError, match="cannot resume"):
-        laeo_algo.fit(ds, TINY.replace(bc_coef=0.3), steps=40, seed=3, checkpoint_dir=tmp_path / "b", eval_every=0, progress=False)
+        laeo_algo.fit(
+            ds,
+            TINY.replace(bc_coef=0.3),
+            steps=40,
+            seed=3,
+            checkpoint_dir=tmp_path / "b",
+            eval_every=0,
+            progress=False,
+        )
 
 
 def test_load_agent_roundtrip(ds, tmp_path) -> None:
@@ -47,7 +92,9 @@ def test_load_agent_roundtrip(ds, tmp_path) -> None:
     np.testing.assert_array_equal(agent.act(obs), loaded.act(obs))
     assert agent.act(obs[0]).shape == (2,)
     ex = ds.success_examples.observations[:5]
-    np.testing.assert_array_equal(agent.critic(obs, agent.act(obs), ex), loaded.critic(obs, loaded.act(obs), ex))
+    np.testing.assert_array_equal(
+        agent.critic(obs, agent.act(obs), ex), loaded.critic(obs, loaded.act(obs), ex)
+    )
     assert np.ndim(agent.critic(obs[0], agent.act(obs[0]), ex[0])) == 0
 
 
@@ -59,7 +106,16 @@ def test_nan_guard_keeps_last_good_checkpoint(ds, tmp_path) -> None:
     data = device_data(ds.train, ds.success_examples, use_images=False)
     poisoned = data.replace(obs=jnp.full_like(data.obs, jnp.nan))
     with pytest.raises(NonFiniteLossError, match=r"(critic|actor)_loss became nan at step 21"):
-        train_loop(agent.impl, agent.state, poisoned, steps=40, steps_per_call=10, checkpoint_path=tmp_path / "checkpoint.msgpack", checkpoint_every=10, progress=False)
+        train_loop(
+            agent.impl,
+            agent.state,
+            poisoned,
+            steps=40,
+            steps_per_call=10,
+            checkpoint_path=tmp_path / "checkpoint.msgpack",
+            checkpoint_every=10,
+            progress=False,
+        )
     assert (tmp_path / "checkpoint.msgpack").read_bytes() == before
     assert read_checkpoint(tmp_path)[1]["step"] == 20
 
@@ -83,7 +139,9 @@ def test_num_success_examples_selectable(ds) -> None:
 
 
 def test_periodic_eval_and_progress(ds) -> None:
-    agent = laeo_algo.fit(ds, TINY, steps=20, eval_every=10, eval_env=PointEnv(10), eval_episodes=2, progress=True)
+    agent = laeo_algo.fit(
+        ds, TINY, steps=20, eval_every=10, eval_env=PointEnv(10), eval_episodes=2, progress=True
+    )
     assert [e["step"] for e in agent.log.evals] == [10, 20]
     assert all(0.0 <= e["success_rate"] <= 1.0 for e in agent.log.evals)
 
@@ -105,8 +163,21 @@ def test_evaluate_any_step_success_and_seeds() -> None:
 
 def test_presets() -> None:
     p = laeo_algo.PRESETS["paper"]
-    assert (p.critic_hidden, p.repr_dim, p.actor_hidden, p.num_critics) == ((1024, 1024), 256, (1024, 1024), 2)
-    assert (p.batch_size, p.image_batch_size, p.bc_coef, p.actor_lr, p.critic_lr, p.adam_eps, p.discount) == (1024, 256, 0.5, 3e-4, 3e-4, 1e-7, 0.99)
+    assert (p.critic_hidden, p.repr_dim, p.actor_hidden, p.num_critics) == (
+        (1024, 1024),
+        256,
+        (1024, 1024),
+        2,
+    )
+    assert (
+        p.batch_size,
+        p.image_batch_size,
+        p.bc_coef,
+        p.actor_lr,
+        p.critic_lr,
+        p.adam_eps,
+        p.discount,
+    ) == (1024, 256, 0.5, 3e-4, 3e-4, 1e-7, 0.99)
     assert (p.min_std, p.log_prob_clip, p.actor_variant) == (0.1, 0.999, "jensen")
     assert laeo_algo.get_config("small").batch_size == 256
     with pytest.raises(KeyError):
@@ -123,6 +194,17 @@ def test_cli_eval(ds, tmp_path, capsys) -> None:
 
     if "LAEOTest/Point-v0" not in gym.registry:
         gym.register("LAEOTest/Point-v0", entry_point=PointEnv, max_episode_steps=10)
-    cli.main(["eval", str(tmp_path), "--env", "LAEOTest/Point-v0", "--episodes", "2", "--json", str(tmp_path / "r.json")])
+    cli.main(
+        [
+            "eval",
+            str(tmp_path),
+            "--env",
+            "LAEOTest/Point-v0",
+            "--episodes",
+            "2",
+            "--json",
+            str(tmp_path / "r.json"),
+        ]
+    )
     out = capsys.readouterr().out
     assert "success_rate" in out and (tmp_path / "r.json").exists()

@@ -28,8 +28,15 @@ from laeo_data.dataset import (
 
 
 def make_episodes(
-    n: int, *, seed: int = 0, obs_dim: int = 5, act_dim: int = 4, image: tuple | None = None,
-    sim: bool = True, params: bool = True, t_range: tuple[int, int] = (3, 9),
+    n: int,
+    *,
+    seed: int = 0,
+    obs_dim: int = 5,
+    act_dim: int = 4,
+    image: tuple | None = None,
+    sim: bool = True,
+    params: bool = True,
+    t_range: tuple[int, int] = (3, 9),
 ) -> list[dict]:
     rng = np.random.default_rng(seed)
     episodes = []
@@ -73,21 +80,41 @@ def make_data(image: tuple | None = None, n_train: int = 10, n_val: int = 3, see
     return train, val, make_examples(train)
 
 
-META = {"env_id": "LAEO/FetchPush-v0", "env_kwargs": {"a": 1}, "recipe": {"seed": 3},
-        "success_examples_judged_by": "info['is_success'] of the env"}
+META = {
+    "env_id": "LAEO/FetchPush-v0",
+    "env_kwargs": {"a": 1},
+    "recipe": {"seed": 3},
+    "success_examples_judged_by": "info['is_success'] of the env",
+}
 
 
-def write(path: Path, image: tuple | None = None, **kwargs) -> tuple[Path, Split, Split,
-                                                                   SuccessExamples]:
+def write(
+    path: Path, image: tuple | None = None, **kwargs
+) -> tuple[Path, Split, Split, SuccessExamples]:
     train, val, ex = make_data(image)
-    out = laeo_data.write_dataset(path, train=train, val=val, success_examples=ex,
-                                  metadata=kwargs.pop("metadata", META), **kwargs)
+    out = laeo_data.write_dataset(
+        path,
+        train=train,
+        val=val,
+        success_examples=ex,
+        metadata=kwargs.pop("metadata", META),
+        **kwargs,
+    )
     return out, train, val, ex
 
 
 def assert_split_equal(a: Split, b: Split) -> None:
-    for key in ("observations", "actions", "success", "lengths", "images", "qpos", "qvel",
-                "reset_seeds", "policy_params"):
+    for key in (
+        "observations",
+        "actions",
+        "success",
+        "lengths",
+        "images",
+        "qpos",
+        "qvel",
+        "reset_seeds",
+        "policy_params",
+    ):
         x, y = getattr(a, key), getattr(b, key)
         assert (x is None) == (y is None), key
         if x is not None:
@@ -158,9 +185,12 @@ def test_image_chunks_are_whole_frames(tmp_path):
 def test_val_none_and_episode_dicts(tmp_path):
     episodes = make_episodes(4, sim=False, params=False)
     train = concat_episodes(episodes)
-    path = laeo_data.write_dataset(tmp_path / "mine.h5", train=episodes,
-                                   success_examples=SuccessExamples(train.observations[:3]),
-                                   metadata={"env_id": None})
+    path = laeo_data.write_dataset(
+        tmp_path / "mine.h5",
+        train=episodes,
+        success_examples=SuccessExamples(train.observations[:3]),
+        metadata={"env_id": None},
+    )
     ds = laeo_data.load(path, quiet=True)
     assert_split_equal(ds.train, train)
     assert ds.val.num_episodes == 0 and ds.val.observations.shape == (0, 5)
@@ -173,10 +203,12 @@ def test_shards_are_appended_like_one_split(tmp_path):
     train, val, ex = make_data((4, 4, 3), n_train=9)
     shards = [train.select_episodes(np.arange(0, 4)), train.select_episodes(np.arange(4, 9))]
     meta = {**META, "dataset_name": "same", "dataset_version": 1}
-    a = laeo_data.write_dataset(tmp_path / "a.h5", train=train, val=val, success_examples=ex,
-                                metadata=meta)
-    b = laeo_data.write_dataset(tmp_path / "b.h5", train=shards, val=val, success_examples=ex,
-                                metadata=meta)
+    a = laeo_data.write_dataset(
+        tmp_path / "a.h5", train=train, val=val, success_examples=ex, metadata=meta
+    )
+    b = laeo_data.write_dataset(
+        tmp_path / "b.h5", train=shards, val=val, success_examples=ex, metadata=meta
+    )
     assert fmt.content_hash(a) == fmt.content_hash(b)
     assert_split_equal(merge_splits(shards), train)
     with fmt.DatasetWriter(tmp_path / "c.h5", metadata=meta) as w:
@@ -189,10 +221,19 @@ def test_shards_are_appended_like_one_split(tmp_path):
 
 def test_merge_files(tmp_path):
     train, val, ex = make_data(n_train=8)
-    one = laeo_data.write_dataset(tmp_path / "one.h5", train=train.select_episodes(range(5)),
-                                  val=val, success_examples=ex, metadata=META)
-    two = laeo_data.write_dataset(tmp_path / "two.h5", train=train.select_episodes(range(5, 8)),
-                                  success_examples=ex, metadata=META)
+    one = laeo_data.write_dataset(
+        tmp_path / "one.h5",
+        train=train.select_episodes(range(5)),
+        val=val,
+        success_examples=ex,
+        metadata=META,
+    )
+    two = laeo_data.write_dataset(
+        tmp_path / "two.h5",
+        train=train.select_episodes(range(5, 8)),
+        success_examples=ex,
+        metadata=META,
+    )
     out = fmt.merge([one, two], tmp_path / "all-v2.h5")
     ds = laeo_data.load(out, quiet=True)
     assert_split_equal(ds.train, train)
@@ -218,8 +259,9 @@ def test_content_hash_stable_across_writes_and_compression(tmp_path):
         hashes.add(fmt.content_hash(p))
         assert laeo_data.verify(p)["ok"]
     assert len(hashes) == 1
-    other, *_ = write(tmp_path / "other.h5", image=(8, 8, 3),
-                      metadata={**meta, "recipe": {"seed": 4}})
+    other, *_ = write(
+        tmp_path / "other.h5", image=(8, 8, 3), metadata={**meta, "recipe": {"seed": 4}}
+    )
     assert fmt.content_hash(other) not in hashes
     assert c.exists()
 
@@ -282,8 +324,13 @@ def test_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
     laeo_data.write_dataset(target, train=train, val=val, success_examples=ex, metadata=META)
     before = fmt.content_hash(target)
     with pytest.raises(DatasetError):
-        laeo_data.write_dataset(target, train=train, val=val, metadata=META,
-                                success_examples=SuccessExamples(np.full((2, 5), np.nan)))
+        laeo_data.write_dataset(
+            target,
+            train=train,
+            val=val,
+            metadata=META,
+            success_examples=SuccessExamples(np.full((2, 5), np.nan)),
+        )
     assert fmt.content_hash(target) == before
 
 
@@ -381,8 +428,12 @@ def test_shape_mismatch(tmp_path):
         f["train/episode_lengths"][...] = lengths
     _expect(path, "shape mismatch.*episode_lengths")
     # in-memory: T+1 observations per episode are enforced when writing
-    bad = Split(observations=train.observations[:-1], actions=train.actions,
-                success=train.success[:-1], lengths=train.lengths)
+    bad = Split(
+        observations=train.observations[:-1],
+        actions=train.actions,
+        success=train.success[:-1],
+        lengths=train.lengths,
+    )
     with pytest.raises(DatasetError, match="T\\+1 observations"):
         laeo_data.write_dataset(tmp_path / "x.h5", train=bad, success_examples=make_examples(train))
 
@@ -410,8 +461,9 @@ def test_too_few_success_examples(tmp_path):
     path, _train, _val, ex = write(tmp_path / "toy-v1.h5")
     ds = laeo_data.load(path, quiet=True)
     assert len(ds.select_success_examples(5)) == 5
-    with pytest.raises(DatasetError, match=f"asked for 200 success examples, the pool holds "
-                                           f"{len(ex)}") as err:
+    with pytest.raises(
+        DatasetError, match=f"asked for 200 success examples, the pool holds {len(ex)}"
+    ) as err:
         ds.select_success_examples(200)
     assert str(path.absolute()) in str(err.value)
     _ = err
@@ -460,8 +512,11 @@ def test_recipe_names_build_hook(tmp_path, monkeypatch):
         built.append(name)
         return write(paths.dataset_path(name, 1))[0]
 
-    fake = types.SimpleNamespace(known_names=lambda: ["fetch_fake"], build=build,
-                                 get_recipe=lambda n: types.SimpleNamespace(version=1))
+    fake = types.SimpleNamespace(
+        known_names=lambda: ["fetch_fake"],
+        build=build,
+        get_recipe=lambda n: types.SimpleNamespace(version=1),
+    )
     monkeypatch.setattr(fmt, "_recipes_module", lambda: fake)
     with pytest.raises(DatasetError, match="laeo-data build fetch_fake"):
         laeo_data.load("fetch_fake", build=False, quiet=True)
@@ -512,8 +567,9 @@ def test_lazy_matches_eager(tmp_path, mode):
     np.testing.assert_array_equal(img[idx, 2:4, :, 0], eager.train.images[idx, 2:4, :, 0])
     mask = rng.random(n) < 0.2
     np.testing.assert_array_equal(img[mask], eager.train.images[mask])
-    np.testing.assert_array_equal(img[np.array([], dtype=np.int64)],
-                                  eager.train.images[np.array([], dtype=np.int64)])
+    np.testing.assert_array_equal(
+        img[np.array([], dtype=np.int64)], eager.train.images[np.array([], dtype=np.int64)]
+    )
     np.testing.assert_array_equal(np.asarray(lazy.val.images), eager.val.images)
     np.testing.assert_array_equal(np.asarray(lazy.train.qpos), eager.train.qpos)
     with pytest.raises(IndexError):
@@ -554,6 +610,10 @@ def test_select_episodes_and_episode():
 def test_metadata_must_be_strict_json(tmp_path):
     train, _val, ex = make_data()
     with pytest.raises(ValueError, match="strict JSON"):
-        laeo_data.write_dataset(tmp_path / "x.h5", train=train, success_examples=ex,
-                                metadata={"success_rate": float("nan")})
+        laeo_data.write_dataset(
+            tmp_path / "x.h5",
+            train=train,
+            success_examples=ex,
+            metadata={"success_rate": float("nan")},
+        )
     assert os.listdir(tmp_path) == []

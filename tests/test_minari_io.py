@@ -32,8 +32,11 @@ def test_minari_round_trip(tmp_path, minari_root, image):
     assert mds.total_episodes == train.num_episodes + val.num_episodes
     assert mds.total_steps == train.num_transitions + val.num_transitions
     first = next(iter(mds.iterate_episodes([0])))
-    expected_obs = train.images[: train.lengths[0] + 1] if image else \
-        train.observations[: train.lengths[0] + 1]
+    expected_obs = (
+        train.images[: train.lengths[0] + 1]
+        if image
+        else train.observations[: train.lengths[0] + 1]
+    )
     np.testing.assert_array_equal(first.observations, expected_obs)  # lossless, no JPEG
     np.testing.assert_array_equal(first.rewards, train.success[1 : train.lengths[0] + 1])
     assert first.truncations[-1] and not first.terminations.any()
@@ -59,34 +62,47 @@ def test_import_foreign_minari_dataset(tmp_path, minari_root):
     buffers = []
     for i in range(20):
         t = 6
-        obs = {"observation": rng.normal(size=(t + 1, 3)).astype(np.float32),
-               "desired_goal": rng.normal(size=(t + 1, 2)).astype(np.float32)}
+        obs = {
+            "observation": rng.normal(size=(t + 1, 3)).astype(np.float32),
+            "desired_goal": rng.normal(size=(t + 1, 2)).astype(np.float32),
+        }
         rewards = (rng.random(t) < 0.3).astype(np.float64)
-        buffers.append(EpisodeBuffer(
-            id=i, observations=obs, actions=rng.uniform(-1, 1, (t, 2)).astype(np.float32),
-            rewards=rewards, terminations=np.zeros(t, bool),
-            truncations=np.r_[np.zeros(t - 1, bool), True], infos={},
-        ))
-    obs_space = gym.spaces.Dict({
-        "observation": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
-        "desired_goal": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
-    })
+        buffers.append(
+            EpisodeBuffer(
+                id=i,
+                observations=obs,
+                actions=rng.uniform(-1, 1, (t, 2)).astype(np.float32),
+                rewards=rewards,
+                terminations=np.zeros(t, bool),
+                truncations=np.r_[np.zeros(t - 1, bool), True],
+                infos={},
+            )
+        )
+    obs_space = gym.spaces.Dict(
+        {
+            "observation": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
+            "desired_goal": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
+        }
+    )
     act_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-    minari.create_dataset_from_buffers("other/pm-v0", buffers, observation_space=obs_space,
-                                       action_space=act_space)
+    minari.create_dataset_from_buffers(
+        "other/pm-v0", buffers, observation_space=obs_space, action_space=act_space
+    )
     ds = import_minari("other/pm-v0", num_success_examples=5, seed=1)
     assert ds.train.num_episodes == 18 and ds.val.num_episodes == 2  # every 10th to val
     assert ds.train.observations.shape[1] == 5  # desired_goal (2) + observation (3), sorted
-    np.testing.assert_array_equal(ds.train.observations[:7, 2:],
-                                  buffers[0].observations["observation"])
+    np.testing.assert_array_equal(
+        ds.train.observations[:7, 2:], buffers[0].observations["observation"]
+    )
     assert len(ds.success_examples) == 5
     ex = ds.success_examples
     rows = ds.train.obs_starts[ex.source_episode] + ex.source_step
     assert ds.train.success[rows].all()
     assert ds.env_id is None
     # the imported dataset writes and loads like any other
-    out = laeo_data.write_dataset(tmp_path / "pm-v1.h5", train=ds.train, val=ds.val,
-                                  success_examples=ex, metadata=ds.metadata)
+    out = laeo_data.write_dataset(
+        tmp_path / "pm-v1.h5", train=ds.train, val=ds.val, success_examples=ex, metadata=ds.metadata
+    )
     assert laeo_data.load(out, quiet=True).train.num_episodes == 18
 
 

@@ -52,7 +52,9 @@ class DataSpec:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DataSpec:
-        return cls(tuple(d["obs_shape"]), int(d["action_dim"]), bool(d["is_image"]), int(d["num_examples"]))
+        return cls(
+            tuple(d["obs_shape"]), int(d["action_dim"]), bool(d["is_image"]), int(d["num_examples"])
+        )
 
 
 class TrainState(flax.struct.PyTreeNode):
@@ -80,13 +82,17 @@ class AgentBase:
     def init(self, key: jax.Array) -> TrainState:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def update(self, state: TrainState, data: DeviceData) -> tuple[TrainState, dict[str, jax.Array]]:  # pragma: no cover
+    def update(
+        self, state: TrainState, data: DeviceData
+    ) -> tuple[TrainState, dict[str, jax.Array]]:  # pragma: no cover
         raise NotImplementedError
 
     def act(self, params: dict[str, Any], obs: jax.Array) -> jax.Array:  # pragma: no cover
         raise NotImplementedError
 
-    def score(self, params: dict[str, Any], obs: jax.Array, action: jax.Array, example: jax.Array) -> jax.Array:
+    def score(
+        self, params: dict[str, Any], obs: jax.Array, action: jax.Array, example: jax.Array
+    ) -> jax.Array:
         raise NotImplementedError(f"agent {self.name!r} has no critic score")
 
     # Agents are static arguments of jit: identity is (class, config, spec).

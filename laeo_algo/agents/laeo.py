@@ -21,7 +21,13 @@ from laeo_algo.networks import Actor, ContrastiveCritic
 from laeo_algo.sampler import Batch, DeviceData, sample_batch
 
 
-def nce_logits(critic: ContrastiveCritic, params: Any, h_obs: jax.Array, actions: jax.Array, h_future: jax.Array) -> jax.Array:
+def nce_logits(
+    critic: ContrastiveCritic,
+    params: Any,
+    h_obs: jax.Array,
+    actions: jax.Array,
+    h_future: jax.Array,
+) -> jax.Array:
     """``(heads, B, B)`` logits[h, i, j] = f_h(s_i, a_i, s_f,j) from encoded inputs."""
     sa = critic.apply(params, h_obs, actions, method=ContrastiveCritic.phi)
     g = critic.apply(params, h_future, method=ContrastiveCritic.psi)
@@ -98,14 +104,18 @@ class LAEOAgent(AgentBase):
             "critic": self.critic_opt.init(params["critic"]),
             "actor": self.actor_opt.init(params["actor"]),
         }
-        return TrainState(step=jnp.zeros((), jnp.int32), rng=k_rng, params=params, opt_state=opt_state)
+        return TrainState(
+            step=jnp.zeros((), jnp.int32), rng=k_rng, params=params, opt_state=opt_state
+        )
 
     # ----------------------------------------------------------------------------- losses
     def encode(self, critic_params: Any, obs: jax.Array) -> jax.Array:
         """Critic torso features (identity for state observations)."""
         return self.critic.apply(critic_params, obs, method=ContrastiveCritic.encode)
 
-    def critic_loss(self, critic_params: Any, batch: Batch) -> tuple[jax.Array, dict[str, jax.Array], jax.Array]:
+    def critic_loss(
+        self, critic_params: Any, batch: Batch
+    ) -> tuple[jax.Array, dict[str, jax.Array], jax.Array]:
         """NCE loss, metrics and the encoded batch observations (reused by the actor loss)."""
         h_obs = self.encode(critic_params, batch.obs)
         h_fut = self.encode(critic_params, batch.future)
@@ -153,11 +163,18 @@ class LAEOAgent(AgentBase):
         h_ex = self.encode(critic_params, examples)
         q = q_values(self.critic, critic_params, h_obs, a_pi, h_ex, cfg.actor_variant, idx)
         loss = jnp.mean(cfg.bc_coef * nll + (1.0 - cfg.bc_coef) * (-q))
-        metrics = {"actor_loss": loss, "bc_nll": jnp.mean(nll), "q": jnp.mean(q), "pi_std": jnp.mean(dist.std)}
+        metrics = {
+            "actor_loss": loss,
+            "bc_nll": jnp.mean(nll),
+            "q": jnp.mean(q),
+            "pi_std": jnp.mean(dist.std),
+        }
         return loss, metrics
 
     # ----------------------------------------------------------------------------- update
-    def update(self, state: TrainState, data: DeviceData) -> tuple[TrainState, dict[str, jax.Array]]:
+    def update(
+        self, state: TrainState, data: DeviceData
+    ) -> tuple[TrainState, dict[str, jax.Array]]:
         cfg = self.config
         key = jax.random.fold_in(state.rng, state.step)
         k_batch, k_actor = jax.random.split(key)
@@ -168,23 +185,33 @@ class LAEOAgent(AgentBase):
             # stop_gradient, so d/d(critic) is exactly the NCE gradient and d/d(actor) the
             # actor gradient, and the encoded batch is computed once.
             c_loss, c_metrics, h_obs = self.critic_loss(params["critic"], batch)
-            a_loss, a_metrics = self.actor_loss(params["actor"], params["critic"], batch, data.examples, k_actor, h_obs)
+            a_loss, a_metrics = self.actor_loss(
+                params["actor"], params["critic"], batch, data.examples, k_actor, h_obs
+            )
             return c_loss + a_loss, {**c_metrics, **a_metrics}
 
         grads, metrics = jax.grad(total_loss, has_aux=True)(state.params)
-        c_upd, c_opt = self.critic_opt.update(grads["critic"], state.opt_state["critic"], state.params["critic"])
-        a_upd, a_opt = self.actor_opt.update(grads["actor"], state.opt_state["actor"], state.params["actor"])
+        c_upd, c_opt = self.critic_opt.update(
+            grads["critic"], state.opt_state["critic"], state.params["critic"]
+        )
+        a_upd, a_opt = self.actor_opt.update(
+            grads["actor"], state.opt_state["actor"], state.params["actor"]
+        )
         params = {
             "critic": optax.apply_updates(state.params["critic"], c_upd),
             "actor": optax.apply_updates(state.params["actor"], a_upd),
         }
-        new_state = state.replace(step=state.step + 1, params=params, opt_state={"critic": c_opt, "actor": a_opt})
+        new_state = state.replace(
+            step=state.step + 1, params=params, opt_state={"critic": c_opt, "actor": a_opt}
+        )
         return new_state, metrics
 
     # ----------------------------------------------------------------------------- inference
     def act(self, params: dict[str, Any], obs: jax.Array) -> jax.Array:
         return self.actor.apply(params["actor"], obs).mode()
 
-    def score(self, params: dict[str, Any], obs: jax.Array, action: jax.Array, example: jax.Array) -> jax.Array:
+    def score(
+        self, params: dict[str, Any], obs: jax.Array, action: jax.Array, example: jax.Array
+    ) -> jax.Array:
         """min over heads of f(s, a, s*), row-wise (broadcasting leading dims)."""
         return jnp.min(self.critic.apply(params["critic"], obs, action, example), axis=0)
