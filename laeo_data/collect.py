@@ -21,7 +21,12 @@ import numpy as np
 from laeo_data.dataset import Split, SuccessExamples
 
 #: Per-episode policy parameters recorded in every dataset (in this order).
-POLICY_PARAM_NAMES: tuple[str, ...] = ("gaussian_std", "random_action_prob", "noise_correlation")
+POLICY_PARAM_NAMES: tuple[str, ...] = (
+    "gaussian_std",
+    "random_action_prob",
+    "noise_correlation",
+    "action_bias",
+)
 
 
 @dataclass(frozen=True)
@@ -32,34 +37,62 @@ class NoiseSchedule:
     checkpoints did: ``gaussian_std`` is the std of noise added to the expert action,
     ``random_action_prob`` the chance that a step's action is uniform random instead, and
     ``noise_correlation`` the AR(1) coefficient of the Gaussian noise (correlated noise makes the
-    arm drift away for several steps, as an undertrained policy does).
+    arm drift away for several steps, as an undertrained policy does), and ``action_bias`` the
+    size of a constant offset along the recipe's ``bias_direction``. Zero-mean noise leaves the
+    data's average action equal to the expert's, so behavioural cloning would recover the expert;
+    a systematic bias is what makes a partially trained policy worse than its best episodes.
     """
 
     gaussian_std: tuple[float, float] = (0.0, 0.0)
     random_action_prob: tuple[float, float] = (0.0, 0.0)
     noise_correlation: tuple[float, float] = (0.0, 0.0)
+    action_bias: tuple[float, float] = (0.0, 0.0)
+    bias_direction: tuple[float, ...] = ()
 
     @classmethod
     def from_dict(cls, spec: dict[str, Sequence[float]]) -> NoiseSchedule:
-        unknown = set(spec) - set(POLICY_PARAM_NAMES)
+        known = (*POLICY_PARAM_NAMES, "bias_direction")
+        unknown = set(spec) - set(known)
         if unknown:
-            raise ValueError(
-                f"unknown noise parameters {sorted(unknown)}; known: {list(POLICY_PARAM_NAMES)}"
-            )
-        ranges = {}
+            raise ValueError(f"unknown noise parameters {sorted(unknown)}; known: {list(known)}")
+        ranges: dict[str, Any] = {}
+        direction = np.asarray(spec.get("bias_direction", ()), dtype=np.float64)
+        if direction.size:
+            if not np.isfinite(direction).all() or np.linalg.norm(direction) == 0:
+                raise ValueError("noise bias_direction must be a finite, non-zero vector")
+            ranges["bias_direction"] = tuple(direction / np.linalg.norm(direction))
         for key, value in spec.items():
+            if key == "bias_direction":
+                continue
             lo, hi = (float(v) for v in value)
             if not 0.0 <= lo <= hi:
                 raise ValueError(f"noise range {key}={value} must satisfy 0 <= low <= high")
             ranges[key] = (lo, hi)
         if ranges.get("noise_correlation", (0, 0))[1] >= 1.0:
             raise ValueError("noise_correlation must stay below 1")
+        if ranges.get("action_bias", (0, 0))[1] > 0 and "bias_direction" not in ranges:
+            raise ValueError("noise action_bias needs a bias_direction")
         return cls(**ranges)
 
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         """One episode's parameters, ordered as :data:`POLICY_PARAM_NAMES`."""
-        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
+        ranges = (
+            self.gaussian_std,
+            self.random_action_prob,
+            self.noise_correlation,
+            self.action_bias,
+        )
         return np.array([rng.uniform(lo, hi) for lo, hi in ranges], dtype=np.float64)
+
+    def bias_vector(self, magnitude: float, action_dim: int) -> np.ndarray:
+        """The constant action offset of an episode with ``action_bias = magnitude``."""
+        if not self.bias_direction:
+            return np.zeros(action_dim)
+        if len(self.bias_direction) != action_dim:
+            raise ValueError(
+                f"bias_direction has {len(self.bias_direction)} entries, the env's actions {action_dim}"
+            )
+        return magnitude * np.asarray(self.bias_direction)
 
 
 def episode_streams(seed: int, episode: int) -> tuple[int, np.random.Generator]:
@@ -75,6 +108,7 @@ def rollout(
     params: np.ndarray,
     rng: np.random.Generator,
     *,
+    bias: np.ndarray | None = None,
     stop_after_success: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Run one episode of the env's scripted expert with the given noise parameters.
@@ -86,7 +120,8 @@ def rollout(
     from laeo_data.envs import scripted_expert
 
     base = env.unwrapped
-    gaussian_std, random_prob, rho = (float(p) for p in params)
+    gaussian_std, random_prob, rho = (float(p) for p in params[:3])
+    bias = np.zeros(env.action_space.shape) if bias is None else bias
     expert = scripted_expert(env)
     obs, info = env.reset(seed=reset_seed)
     expert.reset()
@@ -111,7 +146,7 @@ def rollout(
         uniform_action = rng.uniform(low, high)
         take_random = rng.random() < random_prob
         noise = rho * noise + np.sqrt(1.0 - rho**2) * gaussian_std * gauss
-        action = uniform_action if take_random else action + noise
+        action = uniform_action if take_random else action + noise + bias
         action = np.clip(action, low, high).astype(np.float32)
         obs, _, terminated, truncated, info = env.step(action)
         actions.append(action)
@@ -153,6 +188,8 @@ class ShardJob:
     # For "render": stored simulator states of the shard's observations.
     qpos: np.ndarray | None = None
     qvel: np.ndarray | None = None
+    # For "collect": end each episode this many steps after its first success (None: full length).
+    stop_after_success: int | None = None
 
     @property
     def size(self) -> int:
@@ -176,7 +213,17 @@ def run_collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
         for index in range(*job.span):
             reset_seed, rng = episode_streams(job.seed, index)
             params = job.noise.draw(rng)
-            episodes.append(rollout(env, reset_seed, params, rng))
+            bias = job.noise.bias_vector(params[3], env.action_space.shape[0])
+            episodes.append(
+                rollout(
+                    env,
+                    reset_seed,
+                    params,
+                    rng,
+                    bias=bias,
+                    stop_after_success=job.stop_after_success,
+                )
+            )
     finally:
         env.close()
     return _flatten(episodes)

@@ -275,7 +275,10 @@ def _build_collect(recipe: Recipe, runner: _Runner):
 def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
     # A separate seed stream, so examples never coincide with dataset episodes.
     expert_recipe = replace(recipe, noise={}, seed=recipe.seed + 1_000_003)
-    jobs = _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
+    jobs = [
+        replace(job, stop_after_success=spec.settle_steps)
+        for job in _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
+    ]
     shards = runner.run(jobs, "expert", f"{recipe.name}: success examples")
     flat = collect.concat_shards(shards)
     lengths = flat["lengths"]

@@ -9,7 +9,13 @@ import laeo_data  # noqa: F401  registers the envs
 from laeo_data import collect
 
 NOISE = collect.NoiseSchedule.from_dict(
-    {"gaussian_std": [0.0, 1.0], "random_action_prob": [0.0, 0.3], "noise_correlation": [0.5, 0.9]}
+    {
+        "gaussian_std": [0.0, 1.0],
+        "random_action_prob": [0.0, 0.3],
+        "noise_correlation": [0.5, 0.9],
+        "action_bias": [0.0, 0.4],
+        "bias_direction": [0.0, 2.0, 0.0, 0.0],
+    }
 )
 
 
@@ -45,8 +51,10 @@ def test_episode_layout_and_recorded_parameters(tmp_path):
     assert len(flat["actions"]) == lengths.sum()
     assert len(flat["observations"]) == len(flat["qpos"]) == lengths.sum() + len(lengths)
     assert flat["policy_params"].shape == (4, len(collect.POLICY_PARAM_NAMES))
-    std, prob, rho = flat["policy_params"].T
+    std, prob, rho, bias = flat["policy_params"].T
     assert np.all((std >= 0) & (std <= 1) & (prob <= 0.3) & (rho >= 0.5) & (rho <= 0.9))
+    assert np.all((bias >= 0) & (bias <= 0.4))
+    np.testing.assert_allclose(NOISE.bias_vector(0.4, 4), [0.0, 0.4, 0.0, 0.0])
     assert np.all(np.abs(flat["actions"]) <= 1.0)
 
 
@@ -116,6 +124,8 @@ def test_train_val_split_interleaves_episodes_and_success_pool_is_deterministic(
         {"gaussian_std": [-1.0, 0.5]},
         {"noise_correlation": [0.0, 1.0]},
         {"temperature": [0.0, 1.0]},
+        {"action_bias": [0.0, 1.0]},
+        {"action_bias": [0.0, 1.0], "bias_direction": [0.0, 0.0]},
     ],
 )
 def test_bad_noise_schedules_are_rejected(spec):
