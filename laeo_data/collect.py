@@ -7,9 +7,12 @@ workers, and an interrupted build resumes from the shards already on disk.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import sys
 import tempfile
+import types
 import zipfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -346,9 +349,29 @@ def _execute(
             yield i, run_job(jobs[i])
         return
     # spawn, not fork: the parent may hold JAX or GL state that must not be forked.
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with _main_module_hidden():
+        pool = mp.get_context("spawn").Pool(workers)
+    with pool:
         for i, result in pool.imap_unordered(_run_indexed, [(i, jobs[i]) for i in todo]):
             yield i, result
+
+
+@contextlib.contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """Start spawned workers without re-running the user's script in each of them.
+
+    A spawned child normally re-imports ``__main__`` from its file; a script that calls
+    ``laeo_data.load(...)`` at top level, without an ``if __name__ == "__main__"`` guard, would
+    then start a build in every worker and hang. The workers need nothing from ``__main__``
+    (jobs and the worker function live in this module), so the pool is created while a bare
+    module stands in for it.
+    """
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
 
 
 def _run_indexed(item: tuple[int, ShardJob]) -> tuple[int, dict[str, np.ndarray]]:

@@ -131,3 +131,23 @@ def test_train_val_split_interleaves_episodes_and_success_pool_is_deterministic(
 def test_bad_noise_schedules_are_rejected(spec):
     with pytest.raises(ValueError, match="noise"):
         collect.NoiseSchedule.from_dict(spec)
+
+
+def test_script_without_main_guard_builds_with_worker_processes(tmp_path):
+    """Spawned workers must not re-run the user's script (it would start builds and hang)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "script.py"
+    script.write_text(
+        "from laeo_data import collect\n"
+        f"jobs = [collect.ShardJob('collect', 'LAEO/FetchReach-v0', {{}}, 0, s, "
+        "collect.NoiseSchedule()) for s in [(0, 1), (1, 2)]]\n"
+        f"shards = collect.run_shards(jobs, __import__('pathlib').Path({str(tmp_path)!r}) / 's', "
+        "workers=2, progress=False)\n"
+        "print('episodes', sum(len(s['lengths']) for s in shards))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == "episodes 2"
