@@ -1,25 +1,46 @@
-"""laeo_algo: LAEO (contrastive example-based control) and the shared training machinery.
+"""laeo_algo: LAEO (contrastive example-based control), its baselines and the shared machinery.
 
-Entry points: :func:`fit` (train on a ``laeo_data`` Dataset), :func:`evaluate` (any-step success
-rate in a gymnasium env), :func:`load_agent` (rebuild an agent from a checkpoint).
+Entry points: :func:`fit` (train any method of :data:`METHODS` on a ``laeo_data`` Dataset),
+:func:`evaluate` (any-step success rate in a gymnasium env), :func:`load_agent` (rebuild an agent
+from a checkpoint), :class:`CEMPolicy` (act by CEM over a trained critic).
 """
 
-from laeo_algo.agents import AGENTS, AgentBase, DataSpec, LAEOAgent, TrainState
+from laeo_algo.agents import AGENTS, METHODS, AgentBase, DataSpec, LAEOAgent, TrainState
 from laeo_algo.api import Agent, fit, load_agent
-from laeo_algo.config import PRESETS, LAEOConfig, get_config
+from laeo_algo.cem import CEMConfig, CEMPolicy
+from laeo_algo.config import (
+    METHOD_PRESETS,
+    PRESETS,
+    BCConfig,
+    GCRLConfig,
+    LAEOConfig,
+    ORILConfig,
+    PURLConfig,
+    TD3BCConfig,
+    get_config,
+)
 from laeo_algo.evaluate import EvalResult, evaluate
 from laeo_algo.train import NonFiniteLossError
 
 __all__ = [
     "AGENTS",
+    "METHODS",
+    "METHOD_PRESETS",
     "PRESETS",
     "Agent",
     "AgentBase",
+    "BCConfig",
+    "CEMConfig",
+    "CEMPolicy",
     "DataSpec",
     "EvalResult",
+    "GCRLConfig",
     "LAEOAgent",
     "LAEOConfig",
     "NonFiniteLossError",
+    "ORILConfig",
+    "PURLConfig",
+    "TD3BCConfig",
     "TrainState",
     "evaluate",
     "fit",

@@ -15,7 +15,7 @@ import numpy as np
 from laeo_algo.agents import AGENTS
 from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
-from laeo_algo.config import LAEOConfig, config_to_dict, get_config
+from laeo_algo.config import config_to_dict, get_config
 from laeo_algo.evaluate import EvalResult, evaluate
 from laeo_algo.sampler import device_data
 from laeo_algo.train import TrainLog, train_loop
@@ -54,6 +54,11 @@ class Agent:
     @property
     def config(self) -> Any:
         return self.impl.config
+
+    @property
+    def method(self) -> str:
+        """The method name (``"laeo"``, ``"oril"``, ...)."""
+        return self.impl.name
 
     @property
     def spec(self) -> DataSpec:
@@ -107,7 +112,7 @@ def _build(meta: dict[str, Any]) -> AgentBase:
 
 
 def load_agent(path: str | os.PathLike[str]) -> Agent:
-    """Rebuild an :class:`Agent` from a checkpoint file or run directory."""
+    """Rebuild an :class:`Agent` (any method) from a checkpoint file or run directory."""
     meta, raw = read_checkpoint(path)
     impl = _build(meta)
     template = impl.init(jax.random.PRNGKey(0))
@@ -116,8 +121,9 @@ def load_agent(path: str | os.PathLike[str]) -> Agent:
 
 def fit(
     dataset: Any,
-    config: str | LAEOConfig | None = None,
+    config: Any = None,
     *,
+    method: str = "laeo",
     steps: int | None = None,
     seed: int = 0,
     num_success_examples: int | None = None,
@@ -130,13 +136,16 @@ def fit(
     resume: bool = True,
     log_every: int = 100,
     progress: bool = True,
-    agent: str = "laeo",
 ) -> Agent:
-    """Train an agent (LAEO by default) on a ``laeo_data`` :class:`Dataset`.
+    """Train LAEO or a baseline on a ``laeo_data`` :class:`Dataset`.
 
     Args:
         dataset: a ``laeo_data.Dataset`` (state or image; images are used when present).
-        config: preset name (``"paper"``, ``"small"``, ...) or a config; ``None`` = ``paper``.
+        config: preset name (``"paper"``, ``"small"``, ...) of ``method`` or a config of that
+            method's class (``laeo_algo.config.CONFIG_CLASSES``); ``None`` = ``paper``.
+        method: ``"laeo"`` (default), ``"gcrl"``, ``"bc"``, ``"oril"``, ``"purl"`` or
+            ``"td3bc_oracle"`` (the oracle-reward upper bound: the only method that reads the
+            dataset's ``success`` flags); see ``laeo_algo.agents.AGENTS``.
         steps: total gradient steps (default ``config.steps``).
         seed: seeds parameter init and every minibatch/actor draw.
         num_success_examples: use the first N of the dataset's example pool (default: config's,
@@ -148,28 +157,29 @@ def fit(
             and at the end); with ``resume`` an existing checkpoint there is continued
             bit-for-bit.
         progress: show a tqdm bar with steps/s and losses.
-        agent: registered agent name (see ``laeo_algo.agents.AGENTS``).
 
     Raises:
         laeo_algo.train.NonFiniteLossError: a loss became NaN/inf (the last good checkpoint stays).
     """
-    agent_cls, cfg_cls = AGENTS[agent]
-    if cfg_cls is LAEOConfig:
-        cfg = get_config(config)
-    else:
-        cfg = config if isinstance(config, cfg_cls) else cfg_cls()
+    if method not in AGENTS:
+        raise KeyError(f"unknown method {method!r}; known: {sorted(AGENTS)}")
+    agent_cls, _ = AGENTS[method]
+    cfg = get_config(config, method=method)
     n_ex = (
         num_success_examples
         if num_success_examples is not None
         else getattr(cfg, "num_success_examples", None)
     )
     examples = dataset.select_success_examples(n_ex)
-    data = device_data(dataset.train, examples, use_images=dataset.is_image)
+    # Only the oracle-reward baseline uploads the success flags; the others cannot read them.
+    data = device_data(
+        dataset.train, examples, use_images=dataset.is_image, with_success=agent_cls.needs_success
+    )
     spec = DataSpec.from_data(data)
     impl = agent_cls(cfg, spec)
     total = int(steps if steps is not None else cfg.steps)
     meta = {
-        "agent": agent,
+        "agent": method,
         "config": config_to_dict(cfg),
         "spec": spec.to_dict(),
         "seed": seed,
@@ -190,6 +200,7 @@ def fit(
                     f"{ckpt}: cannot resume, {key} differs ({old_meta.get(key)!r} vs {meta[key]!r}); use another checkpoint_dir or resume=False"
                 )
         state = restore_state(state, raw)
+    state = impl.prepare(state, data)
 
     eval_fn = None
     env = eval_env

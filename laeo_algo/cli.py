@@ -7,7 +7,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from laeo_algo.config import PRESETS
+from laeo_algo.config import CONFIG_CLASSES, PRESETS
 
 
 def _train(args: argparse.Namespace) -> None:
@@ -16,11 +16,15 @@ def _train(args: argparse.Namespace) -> None:
 
     dataset = laeo_data.load(args.dataset)
     overrides = {"actor_variant": args.actor_variant} if args.actor_variant else {}
-    cfg = laeo_algo.get_config(args.preset, **overrides)
-    out = Path(args.out or f"runs/{Path(str(args.dataset)).stem}-{args.preset}-s{args.seed}")
+    cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
+    stem = Path(str(args.dataset)).stem
+    if args.method != "laeo":  # LAEO keeps its historical run name
+        stem = f"{stem}-{args.method}"
+    out = Path(args.out or f"runs/{stem}-{args.preset}-s{args.seed}")
     agent = laeo_algo.fit(
         dataset,
         cfg,
+        method=args.method,
         steps=args.steps,
         seed=args.seed,
         num_success_examples=args.num_success_examples,
@@ -77,12 +81,23 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="train LAEO on a dataset (name or .h5 path, via laeo_data.load)"
     )
     t.add_argument("dataset")
+    t.add_argument(
+        "--method",
+        default="laeo",
+        choices=list(CONFIG_CLASSES),
+        help="laeo (default) or a baseline: gcrl, bc, oril, purl, td3bc_oracle (oracle reward)",
+    )
     t.add_argument("--preset", default="paper", choices=sorted(PRESETS))
     t.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
     t.add_argument("--out", default=None, help="run directory (checkpoint.msgpack, train_log.json)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--num-success-examples", type=int, default=None)
-    t.add_argument("--actor-variant", choices=["jensen", "logsumexp"], default=None)
+    t.add_argument(
+        "--actor-variant",
+        choices=["jensen", "logsumexp"],
+        default=None,
+        help="LAEO's actor objective (laeo only)",
+    )
     t.add_argument("--eval-every", type=int, default=10_000)
     t.add_argument("--eval-episodes", type=int, default=10)
     t.add_argument("--checkpoint-every", type=int, default=10_000)

@@ -1,17 +1,20 @@
-"""Typed configurations of the LAEO agent, with named presets.
+"""Typed configurations of every method (LAEO and the baselines), with named presets.
 
-``paper`` is SPEC section 4 verbatim (it runs unchanged on a GPU); ``small`` is tuned to learn in
-minutes on a 2-core CPU. Configs are frozen dataclasses so they hash, compare and round-trip
-through JSON (checkpoints store them with :func:`config_to_dict`).
+Each method has a frozen config dataclass (:data:`CONFIG_CLASSES`) and the same presets
+(:data:`METHOD_PRESETS`): ``paper`` is SPEC section 4 verbatim (it runs unchanged on a GPU);
+``small`` (one shared set of overrides, applied to the fields a method has) learns in minutes on
+a 2-core CPU. Configs hash, compare and round-trip through JSON (checkpoints store them with
+:func:`config_to_dict`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 ActorVariant = Literal["jensen", "logsumexp"]
+GoalAverage = Literal["policy", "pre_tanh"]
 ConvImpl = Literal["auto", "xla", "im2col"]
 
 #: (features, kernel size, stride) of each conv layer; SAME padding, ReLU after every layer.
@@ -21,8 +24,43 @@ NATURE_TORSO: ConvLayers = ((32, 8, 4), (64, 4, 2), (64, 3, 1))  # flatten 8*8*6
 SMALL_TORSO: ConvLayers = ((16, 8, 4), (32, 4, 2))  # flatten 8*8*32 = 2048 at 64x64
 
 
+C = TypeVar("C", bound="ConfigMixin")
+
+
+class ConfigMixin:
+    """Methods every config dataclass shares (batch choice, validated ``replace``)."""
+
+    batch_size: int
+    image_batch_size: int
+
+    def batch_for(self, is_image: bool) -> int:
+        """Batch size used for a dataset of this kind."""
+        return self.image_batch_size if is_image else self.batch_size
+
+    def replace(self: C, **changes: Any) -> C:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    def _normalise(self) -> None:
+        # JSON round trips give lists; keep tuples so configs stay hashable.
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if f.name == "conv_layers":
+                object.__setattr__(self, f.name, tuple(tuple(x) for x in v))
+            elif f.name.endswith("_hidden"):
+                object.__setattr__(self, f.name, tuple(v))
+        impl = getattr(self, "conv_impl", "auto")
+        if impl not in ("auto", "xla", "im2col"):
+            raise ValueError(f"conv_impl must be 'auto', 'xla' or 'im2col', got {impl!r}")
+        if getattr(self, "steps_per_call", 1) < 1:
+            raise ValueError("steps_per_call must be >= 1")
+        d = getattr(self, "discount", 0.5)
+        if not 0.0 < d < 1.0:
+            raise ValueError(f"discount must be in (0, 1), got {d}")
+
+
 @dataclass(frozen=True)
-class LAEOConfig:
+class LAEOConfig(ConfigMixin):
     """Hyper-parameters of LAEO (critic, actor, optimiser, sampler, batching).
 
     Defaults are the ``paper`` preset.
@@ -59,70 +97,201 @@ class LAEOConfig:
     steps_per_call: int = 10
     num_success_examples: int | None = None  # None: every example of the pool
 
-    def batch_for(self, is_image: bool) -> int:
-        """Batch size used for a dataset of this kind."""
-        return self.image_batch_size if is_image else self.batch_size
-
-    def replace(self, **changes: Any) -> LAEOConfig:
-        """A copy with some fields changed (validated)."""
-        return dataclasses.replace(self, **changes)
-
     def __post_init__(self) -> None:
         if self.actor_variant not in ("jensen", "logsumexp"):
             raise ValueError(
                 f"actor_variant must be 'jensen' or 'logsumexp', got {self.actor_variant!r}"
             )
-        if self.conv_impl not in ("auto", "xla", "im2col"):
-            raise ValueError(f"conv_impl must be 'auto', 'xla' or 'im2col', got {self.conv_impl!r}")
-        if not 0.0 < self.discount < 1.0:
-            raise ValueError(f"discount must be in (0, 1), got {self.discount}")
         if not 0.0 <= self.bc_coef <= 1.0:
             raise ValueError(f"bc_coef must be in [0, 1], got {self.bc_coef}")
         if self.num_critics < 1 or self.steps_per_call < 1:
             raise ValueError("num_critics and steps_per_call must be >= 1")
-        # JSON round trips give lists; keep tuples so configs stay hashable.
-        object.__setattr__(self, "critic_hidden", tuple(self.critic_hidden))
-        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
-        object.__setattr__(self, "conv_layers", tuple(tuple(x) for x in self.conv_layers))
+        self._normalise()
 
 
-PRESETS: dict[str, LAEOConfig] = {
-    "paper": LAEOConfig(),
-    # Learns FetchReach-sized problems in minutes on 2 CPU cores (~10x cheaper per step).
-    "small": LAEOConfig(
-        critic_hidden=(256, 256),
-        repr_dim=64,
-        actor_hidden=(256, 256),
-        batch_size=256,
-        image_batch_size=64,
-        conv_layers=SMALL_TORSO,
-        conv_impl="im2col",
-        steps=20_000,
-        steps_per_call=50,
-    ),
-    # The paper's networks with the faster (mathematically identical) conv implementation for CPU.
-    "paper_im2col": LAEOConfig(conv_impl="im2col"),
+@dataclass(frozen=True)
+class GCRLConfig(LAEOConfig):
+    """Goal-conditioned contrastive RL (Eysenbach et al. 2022) as the paper's baseline.
+
+    The same critic, sampler, optimiser and BC regulariser as LAEO; the actor is conditioned on
+    (s, g) with hindsight goals g (the sampled future state), so ``actor_variant`` is unused. At
+    test time the action averages the goal-conditioned policy over the success examples:
+
+    * ``"policy"`` (default): ``mean_k tanh(mu(s, s*_k))``, the mean of the deterministic
+      actions of ``pi(.|s, s*_k)`` over all N examples (the paper's E_{s*}[pi(a|s, s*)] reduced
+      to one action);
+    * ``"pre_tanh"``: ``tanh(mean_k mu(s, s*_k))``, the mode of the tanh-Gaussian whose pre-tanh
+      mean is the average of the per-example means.
+    """
+
+    goal_average: GoalAverage = "policy"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.goal_average not in ("policy", "pre_tanh"):
+            raise ValueError(
+                f"goal_average must be 'policy' or 'pre_tanh', got {self.goal_average!r}"
+            )
+
+
+@dataclass(frozen=True)
+class BCConfig(ConfigMixin):
+    """Behaviour cloning: LAEO's tanh-Gaussian actor trained on -log pi(a_data|s) alone."""
+
+    actor_hidden: tuple[int, ...] = (1024, 1024)
+    min_std: float = 0.1
+    log_prob_clip: float = 0.999
+    actor_lr: float = 3e-4
+    adam_eps: float = 1e-7
+    batch_size: int = 1024
+    image_batch_size: int = 256
+    conv_layers: ConvLayers = NATURE_TORSO
+    conv_impl: ConvImpl = "auto"
+    steps: int = 500_000
+    steps_per_call: int = 10
+    num_success_examples: int | None = None  # examples are not used; kept for a uniform fit()
+
+    def __post_init__(self) -> None:
+        self._normalise()
+
+
+@dataclass(frozen=True)
+class TD3BCConfig(ConfigMixin):
+    """TD3+BC (Fujimoto & Gu 2021), the offline RL core of the reward-learning baselines.
+
+    Used as is by ``td3bc_oracle`` (dataset success flag as reward: an upper bound). Critics are
+    twin LayerNorm-MLPs Q(s, a); the actor is a deterministic tanh MLP. Actor loss
+    ``-(alpha / mean|Q|) * mean Q(s, pi(s)) + mean (pi(s) - a)^2``; ``alpha`` 0.5 as the reference
+    scripts (TD3+BC's own default is 2.5).
+    """
+
+    critic_hidden: tuple[int, ...] = (1024, 1024)
+    actor_hidden: tuple[int, ...] = (1024, 1024)
+    num_critics: int = 2
+    layer_norm: bool = True  # LayerNorm after each hidden Dense of the critics
+    discount: float = 0.99
+    tau: float = 0.005  # Polyak rate of the target networks
+    policy_noise: float = 0.2  # std of the target policy smoothing noise
+    noise_clip: float = 0.5
+    policy_delay: int = 2  # actor and targets update every policy_delay critic steps
+    alpha: float = 0.5
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    adam_eps: float = 1e-7
+    batch_size: int = 1024
+    image_batch_size: int = 256
+    conv_layers: ConvLayers = NATURE_TORSO
+    conv_impl: ConvImpl = "auto"
+    steps: int = 500_000
+    steps_per_call: int = 10
+    num_success_examples: int | None = None
+
+    def __post_init__(self) -> None:
+        self._normalise()
+        if self.num_critics < 1 or self.policy_delay < 1:
+            raise ValueError("num_critics and policy_delay must be >= 1")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+
+
+@dataclass(frozen=True)
+class ORILConfig(TD3BCConfig):
+    """ORIL (Zolna et al. 2020): a reward classifier trained by BCE, then TD3+BC on its reward.
+
+    The classifier (MLP ``reward_hidden`` -> 1 logit, sigmoid) separates success examples
+    (positives) from dataset states (negatives); it trains jointly with TD3+BC (same update step,
+    lr ``reward_lr``) and its stop-gradient sigmoid probability is the reward in the TD target.
+    """
+
+    reward_hidden: tuple[int, ...] = (1024, 1024)
+    reward_lr: float = 1e-4
+
+
+@dataclass(frozen=True)
+class PURLConfig(ORILConfig):
+    """PURL (Xu & Denil 2019): ORIL with the positive-unlabeled loss, class prior ``pu_eta``."""
+
+    pu_eta: float = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0.0 < self.pu_eta < 1.0:
+            raise ValueError(f"pu_eta must be in (0, 1), got {self.pu_eta}")
+
+
+#: method name -> its config class (the agents registry uses the same names).
+CONFIG_CLASSES: dict[str, type[Any]] = {
+    "laeo": LAEOConfig,
+    "gcrl": GCRLConfig,
+    "bc": BCConfig,
+    "td3bc_oracle": TD3BCConfig,
+    "oril": ORILConfig,
+    "purl": PURLConfig,
+}
+
+#: Shared overrides of the ``small`` preset; each method takes the fields it has.
+SMALL_OVERRIDES: dict[str, Any] = {
+    "critic_hidden": (256, 256),
+    "actor_hidden": (256, 256),
+    "reward_hidden": (256, 256),
+    "repr_dim": 64,
+    "batch_size": 256,
+    "image_batch_size": 64,
+    "conv_layers": SMALL_TORSO,
+    "conv_impl": "im2col",
+    "steps": 20_000,
+    "steps_per_call": 50,
 }
 
 
-def get_config(preset: str | LAEOConfig | None = None, **overrides: Any) -> LAEOConfig:
-    """Resolve a preset name (or a config, or ``None`` = ``paper``) and apply overrides."""
-    if preset is None:
-        cfg = PRESETS["paper"]
-    elif isinstance(preset, LAEOConfig):
+def _presets(cls: type[Any]) -> dict[str, Any]:
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {
+        "paper": cls(),
+        # Learns FetchReach-sized problems in minutes on 2 CPU cores (~10x cheaper per step).
+        "small": cls(**{k: v for k, v in SMALL_OVERRIDES.items() if k in names}),
+        # The paper's networks with the faster (mathematically identical) conv implementation.
+        "paper_im2col": cls(conv_impl="im2col"),
+    }
+
+
+#: method -> preset name -> config.
+METHOD_PRESETS: dict[str, dict[str, Any]] = {m: _presets(c) for m, c in CONFIG_CLASSES.items()}
+#: LAEO's presets (kept as the historical name).
+PRESETS: dict[str, LAEOConfig] = METHOD_PRESETS["laeo"]
+
+
+def get_config(preset: Any = None, method: str | None = None, **overrides: Any) -> Any:
+    """Resolve a preset name (or a config, or ``None`` = ``paper``) of ``method`` and apply overrides.
+
+    ``method`` defaults to ``"laeo"``, or to the method of ``preset`` when that is a config
+    instance. A config of another method's class is an error.
+    """
+    if isinstance(preset, ConfigMixin):
+        inferred = next(m for m, c in CONFIG_CLASSES.items() if type(preset) is c)
+        method = method or inferred
+        if CONFIG_CLASSES.get(method) is not type(preset):
+            raise TypeError(
+                f"method {method!r} needs a {CONFIG_CLASSES[method].__name__}, got {type(preset).__name__}"
+            )
         cfg = preset
     else:
-        if preset not in PRESETS:
-            raise KeyError(f"unknown preset {preset!r}; known: {sorted(PRESETS)}")
-        cfg = PRESETS[preset]
+        method = method or "laeo"
+        if method not in METHOD_PRESETS:
+            raise KeyError(f"unknown method {method!r}; known: {sorted(METHOD_PRESETS)}")
+        presets = METHOD_PRESETS[method]
+        name = "paper" if preset is None else preset
+        if name not in presets:
+            raise KeyError(f"unknown preset {name!r}; known: {sorted(presets)}")
+        cfg = presets[name]
     return cfg.replace(**overrides) if overrides else cfg
 
 
-def config_to_dict(cfg: LAEOConfig) -> dict[str, Any]:
+def config_to_dict(cfg: Any) -> dict[str, Any]:
     """JSON-able dict of a config."""
     return dataclasses.asdict(cfg)
 
 
-def config_from_dict(d: dict[str, Any]) -> LAEOConfig:
-    """Inverse of :func:`config_to_dict` (unknown keys are an error)."""
-    return LAEOConfig(**d)
+def config_from_dict(d: dict[str, Any], method: str = "laeo") -> Any:
+    """Inverse of :func:`config_to_dict` for ``method`` (unknown keys are an error)."""
+    return CONFIG_CLASSES[method](**d)

@@ -60,13 +60,18 @@ def evaluate(
 ) -> EvalResult:
     """Run ``episodes`` episodes with reset seeds ``seed, seed+1, ...``.
 
-    ``agent_or_policy`` is anything with ``.act(obs)`` or a callable ``obs -> action``. The env
+    ``agent_or_policy`` is anything with ``.act(obs)`` (e.g. a trained agent or a
+    :class:`laeo_algo.cem.CEMPolicy`; its ``reset()``, if any, is called at the start of every
+    episode) or a callable ``obs -> action``. The env
     is an id (made, then closed) or an env instance (left open). Episodes end at termination,
     truncation (the env's time limit) or ``max_steps``; success is ``info["is_success"]`` after
     any action (the reset state does not count: the policy has to reach success).
     """
     policy: Callable[[Any], Any] = (
         agent_or_policy.act if hasattr(agent_or_policy, "act") else agent_or_policy
+    )
+    reset_policy = (
+        getattr(agent_or_policy, "reset", None) if hasattr(agent_or_policy, "act") else None
     )
     own = isinstance(env, str)
     env_obj = make_env(env) if own else env
@@ -78,6 +83,8 @@ def evaluate(
     try:
         for ep in range(episodes):
             obs, _ = env_obj.reset(seed=int(seeds[ep]))
+            if callable(reset_policy):
+                reset_policy()
             t = 0
             while max_steps is None or t < max_steps:
                 action = np.asarray(policy(obs), dtype=np.float32)

@@ -1,4 +1,5 @@
-"""Network building blocks shared by every agent: MLP, conv torso, contrastive critic, actor.
+"""Network building blocks shared by every agent: MLP, conv torso, contrastive critic, actors,
+TD3 Q-critic and the reward classifier of ORIL/PURL.
 
 Conventions: observations are either float state vectors ``(..., d)`` or uint8 images
 ``(..., H, W, C)``; images stay uint8 until the torso divides them by 255, so the dataset lives
@@ -21,16 +22,23 @@ zeros = nn.initializers.zeros
 
 
 class MLP(nn.Module):
-    """Dense layers with ReLU between them; Glorot-uniform weights and zero biases."""
+    """Dense layers with ReLU between them; Glorot-uniform weights and zero biases.
+
+    With ``layer_norm`` every activated Dense is followed by LayerNorm before its ReLU (the
+    "LayerNorm-MLP" of the TD3+BC critics); without it the parameters are exactly as before.
+    """
 
     features: Sequence[int]
     activate_final: bool = False
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, width in enumerate(self.features):
             x = nn.Dense(width, kernel_init=glorot, bias_init=zeros)(x)
             if i + 1 < len(self.features) or self.activate_final:
+                if self.layer_norm:
+                    x = nn.LayerNorm()(x)
                 x = nn.relu(x)
         return x
 
@@ -112,7 +120,7 @@ class Encoder(nn.Module):
         return ConvTorso(self.conv_layers, self.conv_impl)(x)
 
 
-def _heads(num: int, features: Sequence[int]) -> nn.Module:
+def _heads(num: int, features: Sequence[int], layer_norm: bool = False) -> nn.Module:
     """``num`` independent MLPs evaluated as one batched matmul (params stacked on axis 0)."""
     stacked = nn.vmap(
         MLP,
@@ -122,7 +130,7 @@ def _heads(num: int, features: Sequence[int]) -> nn.Module:
         out_axes=0,
         axis_size=num,
     )
-    return stacked(features=tuple(features))
+    return stacked(features=tuple(features), layer_norm=layer_norm)
 
 
 class ContrastiveCritic(nn.Module):
@@ -202,3 +210,52 @@ class Actor(nn.Module):
         out = nn.Dense(2 * self.action_dim, kernel_init=glorot, bias_init=zeros)(h)
         mean, raw_std = jnp.split(out, 2, axis=-1)
         return TanhGaussian(mean, nn.softplus(raw_std) + self.min_std)
+
+
+class DeterministicActor(nn.Module):
+    """obs -> (own torso) -> MLP -> tanh: the deterministic actor of TD3+BC."""
+
+    hidden: Sequence[int]
+    action_dim: int
+    conv_layers: ConvLayers | None = None
+    conv_impl: str = "auto"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        h = Encoder(self.conv_layers, self.conv_impl)(obs)
+        h = MLP(tuple(self.hidden), activate_final=True)(h)
+        return jnp.tanh(nn.Dense(self.action_dim, kernel_init=glorot, bias_init=zeros)(h))
+
+
+class QCritic(nn.Module):
+    """Twin Q(s, a) critics (LayerNorm-MLPs, stacked heads) after one shared torso.
+
+    Returns ``(num_critics, ...)`` values.
+    """
+
+    hidden: Sequence[int]
+    num_critics: int = 2
+    layer_norm: bool = True
+    conv_layers: ConvLayers | None = None
+    conv_impl: str = "auto"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        h = Encoder(self.conv_layers, self.conv_impl)(obs)
+        x = jnp.concatenate([h, action], axis=-1)
+        x = jnp.broadcast_to(x, (self.num_critics, *x.shape))
+        q = _heads(self.num_critics, (*self.hidden, 1), self.layer_norm)(x)
+        return q[..., 0]
+
+
+class RewardClassifier(nn.Module):
+    """State -> success logit (ORIL/PURL reward model: MLP hidden -> 1; sigmoid gives r(s))."""
+
+    hidden: Sequence[int]
+    conv_layers: ConvLayers | None = None
+    conv_impl: str = "auto"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        h = Encoder(self.conv_layers, self.conv_impl)(obs)
+        return MLP((*self.hidden, 1))(h)[..., 0]

@@ -34,14 +34,23 @@ class DeviceData:
     obs_starts: jax.Array  # (E,) int32
     act_starts: jax.Array  # (E,) int32
     examples: jax.Array  # (N_ex, ...) success examples
+    # (N_obs,) bool ORACLE success flags: only uploaded for td3bc_oracle (``with_success``); every
+    # other method trains on data where this is None, so it cannot read them.
+    success: jax.Array | None = None
 
     @property
     def num_episodes(self) -> int:
         return int(self.lengths.shape[0])
 
 
-def device_data(split: Any, examples: Any, *, use_images: bool) -> DeviceData:
-    """Upload a ``laeo_data`` ``Split`` and ``SuccessExamples`` (images if ``use_images``)."""
+def device_data(
+    split: Any, examples: Any, *, use_images: bool, with_success: bool = False
+) -> DeviceData:
+    """Upload a ``laeo_data`` ``Split`` and ``SuccessExamples`` (images if ``use_images``).
+
+    ``with_success`` also uploads the split's oracle ``success`` flags; only the oracle-reward
+    baseline asks for them (``split.success`` is not touched otherwise).
+    """
     lengths = np.asarray(split.lengths)
     if lengths.min(initial=1) < 1:
         raise ValueError("every episode needs at least one action for hindsight sampling")
@@ -57,6 +66,11 @@ def device_data(split: Any, examples: Any, *, use_images: bool) -> DeviceData:
         raise ValueError("no success examples")
     if not np.all(np.isfinite(np.asarray(split.actions))):
         raise ValueError("dataset actions contain NaN/inf")
+    success = None
+    if with_success:
+        if split.success is None:
+            raise ValueError("the oracle-reward baseline needs the split's success flags")
+        success = jnp.asarray(np.asarray(split.success, dtype=bool))
     return DeviceData(
         obs=jnp.asarray(obs),
         actions=jnp.asarray(split.actions, dtype=jnp.float32),
@@ -64,6 +78,7 @@ def device_data(split: Any, examples: Any, *, use_images: bool) -> DeviceData:
         obs_starts=jnp.asarray(split.obs_starts, dtype=jnp.int32),
         act_starts=jnp.asarray(split.act_starts, dtype=jnp.int32),
         examples=jnp.asarray(ex),
+        success=success,
     )
 
 
@@ -128,3 +143,30 @@ def truncated_geometric_pmf(horizon: int, discount: float) -> np.ndarray:
     k = np.arange(1, horizon + 1)
     w = discount ** (k - 1)
     return w / w.sum()
+
+
+class Transitions(flax.struct.PyTreeNode):
+    """One minibatch of one-step transitions (s, a, s') for TD learning and BC."""
+
+    obs: jax.Array  # (B, ...) s_t
+    actions: jax.Array  # (B, a) a_t
+    next_obs: jax.Array  # (B, ...) s_{t+1} of the same episode
+    next_success: jax.Array | None  # (B,) bool oracle flag of s_{t+1}; None unless uploaded
+
+
+def sample_transitions(key: jax.Array, data: DeviceData, batch: int) -> Transitions:
+    """``batch`` transitions drawn uniformly (with replacement) over all of the split's actions.
+
+    ``s'`` is the next observation of the same episode, so the last step of an episode pairs with
+    its final observation (episodes end only by time limit: no terminal cut is needed).
+    """
+    k_ep, k_t = jax.random.split(key)
+    ep = sample_episodes(k_ep, data.lengths, batch, distinct=False)  # uniform over transitions
+    t = jax.random.randint(k_t, (batch,), 0, data.lengths[ep])
+    obs_i = data.obs_starts[ep] + t
+    return Transitions(
+        obs=data.obs[obs_i],
+        actions=data.actions[data.act_starts[ep] + t],
+        next_obs=data.obs[obs_i + 1],
+        next_success=None if data.success is None else data.success[obs_i + 1],
+    )

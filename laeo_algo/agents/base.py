@@ -9,7 +9,11 @@ and exposes pure functions over a :class:`TrainState` pytree:
   ``fold_in(state.rng, state.step)`` (so results do not depend on how steps are grouped into
   jitted calls, which makes checkpoint resumption bit-for-bit);
 * ``act(params, obs) -> actions``: deterministic evaluation actions for a batch;
-* ``score(params, obs, action, example) -> scores`` (optional): the critic used for ranking.
+* ``score(params, obs, action, example) -> scores`` (optional): the critic used for ranking;
+* ``prepare(state, data) -> state`` (optional): store non-trained data in the state after init
+  (e.g. GCRL's success examples for its test-time average);
+* ``needs_success`` (class flag): whether the device data must carry the ORACLE success flags
+  (only the ``td3bc_oracle`` upper bound sets it; every other agent trains without them).
 
 The generic loop in :mod:`laeo_algo.train` scans ``update`` over several steps per jitted call,
 shows progress, evaluates, checkpoints and stops on non-finite losses; it knows nothing else
@@ -74,6 +78,7 @@ class AgentBase:
     """Base class of agents: holds the config and data spec; subclasses add the networks."""
 
     name: ClassVar[str] = "base"
+    needs_success: ClassVar[bool] = False
 
     def __init__(self, config: Any, spec: DataSpec) -> None:
         self.config = config
@@ -94,6 +99,10 @@ class AgentBase:
         self, params: dict[str, Any], obs: jax.Array, action: jax.Array, example: jax.Array
     ) -> jax.Array:
         raise NotImplementedError(f"agent {self.name!r} has no critic score")
+
+    def prepare(self, state: TrainState, data: DeviceData) -> TrainState:
+        """Hook run once after ``init``/restore with the training data (default: no-op)."""
+        return state
 
     # Agents are static arguments of jit: identity is (class, config, spec).
     def __hash__(self) -> int:

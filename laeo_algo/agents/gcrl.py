@@ -1,0 +1,109 @@
+"""Goal-conditioned contrastive RL (Eysenbach et al. 2022) as the paper's GCRL baseline.
+
+Critic, sampler and optimiser are LAEO's (:class:`~laeo_algo.agents.laeo.LAEOAgent`): twin
+f(s, a, g) = phi(s, a) . psi(g) trained by binary NCE on hindsight futures. The actor differs:
+it is conditioned on (s, g), g = the hindsight future of the same batch row (concatenated on the
+last axis: features for states, channels for images), with per-row loss
+
+    lambda * (-log pi(a_data | s, g)) + (1 - lambda) * (-min_h f_h(s, a~pi(.|s, g), g)).
+
+At test time the policy averages over the N success examples (the paper's
+E_{s*}[pi(a | s, s*)]), see :class:`~laeo_algo.config.GCRLConfig.goal_average`:
+``"policy"`` = ``mean_k tanh(mu(s, s*_k))``; ``"pre_tanh"`` = ``tanh(mean_k mu(s, s*_k))``.
+The examples are stored in ``params["goals"]`` (not trained; filled by :meth:`prepare`), so a
+checkpoint is self-contained.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+
+from laeo_algo.agents.base import TrainState
+from laeo_algo.agents.common import dummy_obs
+from laeo_algo.agents.laeo import LAEOAgent, q_values
+from laeo_algo.config import GCRLConfig
+from laeo_algo.sampler import Batch, DeviceData
+
+
+class GCRLAgent(LAEOAgent):
+    """Contrastive RL with an (s, g)-conditioned actor; acts by averaging over examples."""
+
+    name: ClassVar[str] = "gcrl"
+    config: GCRLConfig
+
+    def init(self, key: jax.Array) -> TrainState:
+        state = super().init(key)
+        # Re-initialise the actor for the concatenated (s, g) input.
+        actor = self.actor.init(jax.random.fold_in(key, 1), dummy_obs(self.spec, 2))
+        goals = jnp.zeros(
+            (self.spec.num_examples, *self.spec.obs_shape), dummy_obs(self.spec).dtype
+        )
+        return state.replace(
+            params={**state.params, "actor": actor, "goals": goals},
+            opt_state={**state.opt_state, "actor": self.actor_opt.init(actor)},
+        )
+
+    def prepare(self, state: TrainState, data: DeviceData) -> TrainState:
+        """Store the success examples the test-time average runs over."""
+        # A copy: the training state is donated, the data must stay valid.
+        return state.replace(params={**state.params, "goals": jnp.copy(data.examples)})
+
+    def actor_loss(
+        self,
+        actor_params: Any,
+        critic_params: Any,
+        batch: Batch,
+        examples: jax.Array,
+        key: jax.Array,
+        h_obs: jax.Array | None = None,
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """lambda * NLL(a_data | s, g) + (1 - lambda) * (-q(s, a~pi(.|s, g), g)), g = future.
+
+        ``examples`` is unused: training goals are hindsight futures. The critic enters only
+        through ``stop_gradient``.
+        """
+        del examples
+        cfg = self.config
+        critic_params = jax.lax.stop_gradient(critic_params)
+        if h_obs is None:
+            h_obs = self.encode(critic_params, batch.obs)
+        h_obs = jax.lax.stop_gradient(h_obs)
+        dist = self.actor.apply(actor_params, jnp.concatenate([batch.obs, batch.future], -1))
+        nll = -dist.log_prob(batch.actions, cfg.log_prob_clip)
+        a_pi = dist.sample(key)
+        h_goal = jax.lax.stop_gradient(self.encode(critic_params, batch.future))
+        b = batch.actions.shape[0]
+        q = q_values(self.critic, critic_params, h_obs, a_pi, h_goal, "jensen", jnp.arange(b))
+        loss = jnp.mean(cfg.bc_coef * nll + (1.0 - cfg.bc_coef) * (-q))
+        metrics = {
+            "actor_loss": loss,
+            "bc_nll": jnp.mean(nll),
+            "q": jnp.mean(q),
+            "pi_std": jnp.mean(dist.std),
+        }
+        return loss, metrics
+
+    def update(
+        self, state: TrainState, data: DeviceData
+    ) -> tuple[TrainState, dict[str, jax.Array]]:
+        # LAEO's step over the trainable networks; the stored goals ride along untouched.
+        goals = state.params["goals"]
+        trainable = {k: v for k, v in state.params.items() if k != "goals"}
+        new, metrics = super().update(state.replace(params=trainable), data)
+        return new.replace(params={**new.params, "goals": goals}), metrics
+
+    def act_with_goals(self, params: dict[str, Any], obs: jax.Array, goals: jax.Array) -> jax.Array:
+        """``(B, a)`` averaged deterministic action of ``obs (B, ...)`` over ``goals (N, ...)``."""
+        b, n = obs.shape[0], goals.shape[0]
+        o = jnp.broadcast_to(obs[:, None], (b, n, *obs.shape[1:]))
+        g = jnp.broadcast_to(goals[None].astype(obs.dtype), (b, n, *goals.shape[1:]))
+        mean = self.actor.apply(params["actor"], jnp.concatenate([o, g], -1)).mean  # (B, N, a)
+        if self.config.goal_average == "pre_tanh":
+            return jnp.tanh(jnp.mean(mean, axis=1))
+        return jnp.mean(jnp.tanh(mean), axis=1)
+
+    def act(self, params: dict[str, Any], obs: jax.Array) -> jax.Array:
+        return self.act_with_goals(params, obs, params["goals"])
