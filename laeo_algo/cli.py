@@ -1,4 +1,4 @@
-"""``laeo`` command line: ``laeo train DATASET`` and ``laeo eval CHECKPOINT``."""
+"""``laeo`` command line: ``laeo quickstart``, ``laeo train DATASET``, ``laeo eval CHECKPOINT``."""
 
 from __future__ import annotations
 
@@ -74,6 +74,19 @@ def _eval(args: argparse.Namespace) -> None:
         Path(args.json).write_text(json.dumps(summary, indent=1))
 
 
+def _quickstart(args: argparse.Namespace) -> None:
+    from laeo_algo import quickstart
+
+    result = quickstart.run(
+        args.dataset,
+        steps=args.steps,
+        episodes=args.episodes,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    print(quickstart.report(result))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="laeo", description="Offline example-based control (LAEO).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -112,6 +125,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=10_000)
     e.add_argument("--json", default=None, help="also write the result as JSON here")
     e.set_defaults(func=_eval)
+    q = sub.add_parser(
+        "quickstart",
+        help="build a small dataset, fit LAEO and BC (small preset), print their success rates",
+    )
+    q.add_argument("--dataset", default="fetch_push_medium_small")
+    q.add_argument("--steps", type=int, default=5_000, help="gradient steps per method")
+    q.add_argument("--episodes", type=int, default=50, help="evaluation episodes per method")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--no-progress", action="store_true")
+    q.set_defaults(func=_quickstart)
     return p
 
 

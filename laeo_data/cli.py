@@ -30,7 +30,12 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
     for name in args.names:
         path = recipes.build(
-            name, workers=args.workers, force=args.force, check_band=not args.no_band_check
+            name,
+            workers=args.workers,
+            force=args.force,
+            check_band=not args.no_band_check,
+            backend=args.backend,
+            ray_address=args.address,
         )
         print(f"{name}: {path}")
     return 0
@@ -89,6 +94,17 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--force", action="store_true", help="rebuild even if the file exists")
     build.add_argument(
         "--no-band-check", action="store_true", help="write even if success is outside the band"
+    )
+    build.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local worker processes (default) or Ray tasks (pip install 'laeo[ray]')",
+    )
+    build.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address (e.g. ray://head:10001 or auto); default: start Ray locally",
     )
     build.set_defaults(func=_cmd_build)
 
