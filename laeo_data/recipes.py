@@ -36,7 +36,13 @@ def recipe_dir() -> Path:
         return checkout / "datasets"  # a source checkout (editable install)
     import importlib.resources
 
-    return Path(str(importlib.resources.files("laeo_data.recipe_files")))
+    # An installed wheel: the files ship as the data-only package ``laeo_data.recipe_files``,
+    # which importlib exposes as a (multiplexed) traversable; any one file gives its folder.
+    packaged = importlib.resources.files("laeo_data.recipe_files")
+    for entry in packaged.iterdir():
+        if entry.name.endswith(".json"):
+            return Path(str(entry)).parent
+    raise FileNotFoundError(f"no dataset recipes found in {packaged}; reinstall laeo")
 
 
 @dataclass(frozen=True)
