@@ -37,13 +37,28 @@ class LAEOEnv(gym.Env):
     #: Dimension of ``state()`` (the observation of the state variant of the task).
     state_dim: int
 
+    #: The MuJoCo model and data of the simulation (set by subclasses).
+    model: Any
+    data: Any
+
     def sim_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of MuJoCo ``qpos`` and ``qvel``: enough to re-render the scene later."""
-        raise NotImplementedError
+        return self.data.qpos.copy(), self.data.qvel.copy()
 
     def set_sim_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Restore ``qpos``/``qvel`` and recompute derived quantities (``mj_forward``)."""
-        raise NotImplementedError
+        import mujoco
+
+        qpos = np.asarray(qpos, dtype=np.float64)
+        qvel = np.asarray(qvel, dtype=np.float64)
+        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
+            raise ValueError(
+                f"set_sim_state expects qpos of shape ({self.model.nq},) and qvel of shape "
+                f"({self.model.nv},), got {qpos.shape} and {qvel.shape}"
+            )
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = qvel
+        mujoco.mj_forward(self.model, self.data)
 
     def state(self) -> np.ndarray:
         """The low-dimensional float32 state vector of the current step."""

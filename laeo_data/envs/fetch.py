@@ -200,23 +200,6 @@ class _FetchEnv(LAEOEnv):
         """``||achieved - goal|| < 0.05`` in 3-D."""
         return bool(np.linalg.norm(self.achieved() - self._goal) < SUCCESS_RADIUS)
 
-    def sim_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Copies of MuJoCo ``qpos`` and ``qvel``: enough to re-render the scene later."""
-        return self.data.qpos.copy(), self.data.qvel.copy()
-
-    def set_sim_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Restore ``qpos``/``qvel`` and recompute derived quantities (``mj_forward``)."""
-        qpos = np.asarray(qpos, dtype=np.float64)
-        qvel = np.asarray(qvel, dtype=np.float64)
-        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
-            raise ValueError(
-                f"set_sim_state expects qpos {(self.model.nq,)} and qvel {(self.model.nv,)}, "
-                f"got {qpos.shape} and {qvel.shape}"
-            )
-        self.data.qpos[:] = qpos
-        self.data.qvel[:] = qvel
-        mujoco.mj_forward(self.model, self.data)
-
     def state(self) -> np.ndarray:
         """Fetch's ``observation`` vector (float32), gymnasium-robotics' layout and units.
 

@@ -262,22 +262,9 @@ class _SawyerEnv(LAEOEnv):
         """The observation of the current step (these envs are state-only)."""
         return self._obs()
 
-    def sim_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Copies of MuJoCo ``qpos`` and ``qvel``."""
-        return self.data.qpos.copy(), self.data.qvel.copy()
-
     def set_sim_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Restore ``qpos``/``qvel``, put the mocap on the restored hand, run ``mj_forward``."""
-        qpos = np.asarray(qpos, dtype=np.float64)
-        qvel = np.asarray(qvel, dtype=np.float64)
-        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
-            raise ValueError(
-                f"expected qpos of shape ({self.model.nq},) and qvel of shape "
-                f"({self.model.nv},), got {qpos.shape} and {qvel.shape}"
-            )
-        self.data.qpos[:] = qpos
-        self.data.qvel[:] = qvel
-        mujoco.mj_forward(self.model, self.data)
+        super().set_sim_state(qpos, qvel)
         # The weld holds the hand on the mocap body; without this the mocap would stay where
         # the previous episode left it and yank the restored arm away on the next step.
         self.data.mocap_pos[0] = self.data.body("hand").xpos
