@@ -18,10 +18,13 @@ import tempfile
 import time
 from pathlib import Path
 
+# isort: off
+import laeo_data  # first: it selects the headless GL backend before mujoco is imported
+
+# isort: on
 import gymnasium as gym
 import mujoco
 
-import laeo_data
 from laeo_data import collect, recipes
 from laeo_data.envs.rendering import camera_preset
 

@@ -17,11 +17,14 @@ import platform
 import time
 from pathlib import Path
 
+# isort: off
+import laeo_data  # first: it selects the headless GL backend before mujoco is imported
+
+# isort: on
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-import laeo_data
 from laeo_data.envs.rendering import camera_preset
 
 RESULTS = Path(__file__).parent / "results" / "bench_envs.json"
@@ -51,10 +54,13 @@ def bench_id(env_id: str, steps: int) -> dict:
 
     env_rate = _rate(env_step, steps)
     model, data = base.model, base.data
-    substeps = max(1, round(base.dt / model.opt.timestep))
+    # Seconds per env step: Fetch exposes dt; metaworld envs step frame_skip physics steps.
+    dt = getattr(base, "dt", None) or model.opt.timestep * base._mw.frame_skip
+    substeps = max(1, round(dt / model.opt.timestep))
     raw_data = mujoco.MjData(model)
     raw_data.qpos[:] = data.qpos
-    raw_rate = _rate(lambda: mujoco.mj_step(model, raw_data), steps * substeps) / substeps
+    # One call per env step, as the envs do it (nstep avoids timing Python call overhead).
+    raw_rate = _rate(lambda: mujoco.mj_step(model, raw_data, nstep=substeps), steps)
     row = {
         "id": env_id,
         "substeps": substeps,
