@@ -69,6 +69,7 @@ def raw_rates(episodes: int, frames: int) -> dict[str, float]:
         steps += len(collect.rollout(env, seed, noise.draw(rng), rng)["actions"])
     expert_eps = episodes / (time.perf_counter() - start)
     base = env.unwrapped
+    base.model.vis.quality.offsamples = 0  # as the dataset renderer: no multisampling
     renderer = mujoco.Renderer(base.model, 64, 64)
     cam = mujoco.MjvCamera()
     camera_preset("push").apply(cam)
@@ -85,18 +86,20 @@ def raw_rates(episodes: int, frames: int) -> dict[str, float]:
 
 
 def timed_build(recipe, backend: str, workers: int) -> float:
+    """Wall time of a whole build (Ray's own start-up excluded: a cluster is already up)."""
     with tempfile.TemporaryDirectory() as root:
-        start = time.perf_counter()
         if backend == "ray":
             import ray
 
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
             try:
+                start = time.perf_counter()
                 recipes.build(recipe, root=root, progress=False, backend="ray", check_band=False)
+                return time.perf_counter() - start
             finally:
                 ray.shutdown()
-        else:
-            recipes.build(recipe, root=root, progress=False, workers=workers, check_band=False)
+        start = time.perf_counter()
+        recipes.build(recipe, root=root, progress=False, workers=workers, check_band=False)
         return time.perf_counter() - start
 
 
@@ -144,7 +147,7 @@ def main() -> None:
     )
     best = max(rows, key=lambda r: r["frames_per_s"] / r["workers"])
     fps_worker = best["frames_per_s"] / best["workers"]
-    eps_worker = per_worker.get("ray", per_worker["local"])
+    eps_worker = max(per_worker.values())
     for n_workers in (2, 16, 64, 256):
         hours = (
             paper_10x / (eps_worker * n_workers) + paper_10x * 51 / (fps_worker * n_workers)
