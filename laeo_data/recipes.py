@@ -316,7 +316,10 @@ def _build_render(recipe: Recipe, runner: _Runner):
     if source.kind != "collect":
         raise ValueError(f"{recipe.name}: render_from must name a 'collect' recipe")
     episodes = recipe.episodes or source.episodes
-    source = replace(source, episodes=episodes, shard_episodes=recipe.shard_episodes)
+    # Named after the image recipe for progress bars and messages; seeds come from the source.
+    source = replace(
+        source, name=recipe.name, episodes=episodes, shard_episodes=recipe.shard_episodes
+    )
     train, val, examples, judged = _build_collect(source, runner)
     splits = {}
     for split_name, split in (("train", train), ("val", val)):
