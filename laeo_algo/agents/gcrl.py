@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from laeo_algo.agents.base import TrainState
 from laeo_algo.agents.common import dummy_obs
-from laeo_algo.agents.laeo import LAEOAgent, q_values
+from laeo_algo.agents.laeo import LAEOAgent, q_values, regularised_actor_loss
 from laeo_algo.config import GCRLConfig
 from laeo_algo.sampler import Batch, DeviceData
 
@@ -77,14 +77,7 @@ class GCRLAgent(LAEOAgent):
         h_goal = jax.lax.stop_gradient(self.encode(critic_params, batch.future))
         b = batch.actions.shape[0]
         q = q_values(self.critic, critic_params, h_obs, a_pi, h_goal, "jensen", jnp.arange(b))
-        loss = jnp.mean(cfg.bc_coef * nll + (1.0 - cfg.bc_coef) * (-q))
-        metrics = {
-            "actor_loss": loss,
-            "bc_nll": jnp.mean(nll),
-            "q": jnp.mean(q),
-            "pi_std": jnp.mean(dist.std),
-        }
-        return loss, metrics
+        return regularised_actor_loss(cfg.bc_coef, nll, q, dist.std)
 
     def update(
         self, state: TrainState, data: DeviceData

@@ -63,6 +63,20 @@ def q_values(
     return jnp.min(q, axis=0)
 
 
+def regularised_actor_loss(
+    bc_coef: float, nll: jax.Array, q: jax.Array, std: jax.Array
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """``mean(lambda * NLL + (1 - lambda) * (-q))`` and the metrics every such actor reports."""
+    loss = jnp.mean(bc_coef * nll + (1.0 - bc_coef) * (-q))
+    metrics = {
+        "actor_loss": loss,
+        "bc_nll": jnp.mean(nll),
+        "q": jnp.mean(q),
+        "pi_std": jnp.mean(std),
+    }
+    return loss, metrics
+
+
 class LAEOAgent(AgentBase):
     """LAEO agent (see module doc); built from a :class:`LAEOConfig` and a :class:`DataSpec`."""
 
@@ -162,14 +176,7 @@ class LAEOAgent(AgentBase):
                 examples, idx = examples[idx], jnp.arange(b)
         h_ex = self.encode(critic_params, examples)
         q = q_values(self.critic, critic_params, h_obs, a_pi, h_ex, cfg.actor_variant, idx)
-        loss = jnp.mean(cfg.bc_coef * nll + (1.0 - cfg.bc_coef) * (-q))
-        metrics = {
-            "actor_loss": loss,
-            "bc_nll": jnp.mean(nll),
-            "q": jnp.mean(q),
-            "pi_std": jnp.mean(dist.std),
-        }
-        return loss, metrics
+        return regularised_actor_loss(cfg.bc_coef, nll, q, dist.std)
 
     # ----------------------------------------------------------------------------- update
     def update(
