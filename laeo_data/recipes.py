@@ -11,12 +11,10 @@ variant (``<name>_small``) used by the tests and the quickstart. Two kinds exist
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import importlib.metadata
 import json
 import os
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -139,23 +137,6 @@ def get_recipe(name: str) -> Recipe:
 data_root = paths.data_dir
 
 
-@contextlib.contextmanager
-def _build_lock(path: Path) -> Iterator[None]:
-    """Serialise builds of one dataset version across processes (a second build waits).
-
-    Separate from the writer's own lock on the final file (:func:`laeo_data.paths.file_lock`),
-    which is taken inside this one: flock locks of one process on two descriptors of the same
-    file would block each other.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 def build(
     name: str | Recipe,
     *,
@@ -178,7 +159,10 @@ def build(
     recipe = name if isinstance(name, Recipe) else get_recipe(name)
     root = Path(root) if root is not None else data_root()
     target = root / recipe.file_name
-    with _build_lock(root / ".locks" / f"{recipe.file_name}.lock"):
+    # Serialise builds of one dataset version across processes (a second build waits, then
+    # finds the file). A lock of its own: the writer takes file_lock(target) inside this one,
+    # and two flock locks of one process on the same file would block each other.
+    with paths.file_lock(root / ".locks" / recipe.file_name):
         if target.exists() and not force:
             return target
         started = time.time()
