@@ -169,6 +169,7 @@ def build(
         runner = _Runner(
             root / ".shards" / recipe.file_name, workers, progress, backend, ray_address
         )
+        _claim_shard_dir(runner.shard_dir, recipe)
         if recipe.kind == "collect":
             train, val, examples, judged = _build_collect(recipe, runner)
         else:
@@ -342,6 +343,34 @@ def package_versions() -> dict[str, str]:
         with contextlib.suppress(importlib.metadata.PackageNotFoundError):
             out[dist] = importlib.metadata.version(dist)
     return out
+
+
+def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:
+    """What finished shards depend on: the recipe, a render's source recipe, the package."""
+    from laeo_data import __version__
+
+    def fields(r: Recipe) -> dict[str, Any]:
+        return {f: getattr(r, f) for f in Recipe.__dataclass_fields__ if f != "raw"}
+
+    source = None
+    if recipe.kind == "render":
+        src = recipe.render_from
+        source = src if isinstance(src, dict) else fields(get_recipe(str(src)))
+    return {"recipe": fields(recipe), "source": source, "laeo_data": __version__}
+
+
+def _claim_shard_dir(shard_dir: Path, recipe: Recipe) -> None:
+    """Reuse the shards of an interrupted build only if they came from this very recipe.
+
+    A recipe edited since (recalibrated noise, more episodes) under the same name and version
+    would otherwise resume from shards of its old content.
+    """
+    stamp = shard_dir / "recipe.json"
+    want = json.dumps(_shard_fingerprint(recipe), sort_keys=True, default=repr)
+    if shard_dir.exists() and (not stamp.exists() or stamp.read_text() != want):
+        _remove_tree(shard_dir)
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(want)
 
 
 def _remove_tree(path: Path) -> None:

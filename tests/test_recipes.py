@@ -153,6 +153,19 @@ def test_a_dataset_outside_its_band_is_not_written(tmp_path):
     assert not (tmp_path / recipe.file_name).exists()
 
 
+def test_shards_of_an_edited_recipe_are_not_reused(tmp_path):
+    # A failed band check keeps the finished shards; recalibrating the recipe under the same
+    # name and version must start over instead of resuming from the old noise's episodes.
+    old = replace(recipes.parse_recipe(TINY), success_band=(0.99, 1.0))
+    with pytest.raises(RuntimeError, match="outside the recipe's band"):
+        recipes.build(old, root=tmp_path, progress=False, workers=1)
+    assert any((tmp_path / ".shards" / old.file_name).rglob("*.npz"))
+    new = replace(old, success_band=None, noise={"gaussian_std": [0, 0.1]})
+    path = recipes.build(new, root=tmp_path, progress=False, workers=1)
+    clean = recipes.build(new, root=tmp_path / "clean", progress=False, workers=1)
+    assert content_hash(path) == content_hash(clean)
+
+
 def test_load_builds_a_missing_named_dataset_or_says_how(tmp_path, monkeypatch):
     monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
     with pytest.raises(laeo_data.DatasetError, match="laeo-data build fetch_reach_medium_small"):
