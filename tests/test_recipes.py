@@ -42,6 +42,7 @@ def test_every_recipe_file_parses_and_has_a_small_variant():
     expected = {
         "fetch_reach_medium",
         "fetch_reach_hard",
+        "fetch_reach_biased",
         "fetch_push_medium",
         "fetch_push_hard",
         "fetch_reach_image_medium",
