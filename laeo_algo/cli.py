@@ -87,6 +87,31 @@ def _quickstart(args: argparse.Namespace) -> None:
     print(quickstart.report(result))
 
 
+def _reproduce(args: argparse.Namespace) -> None:
+    from laeo_algo.experiments import EXPERIMENTS, run_experiments, write_report
+
+    names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
+    paths = run_experiments(
+        names,
+        args.scale,
+        args.out,
+        jobs=args.jobs,
+        force=args.force,
+        data_root=args.data_dir,
+        progress=not args.no_progress,
+    )
+    for path in write_report(args.out, args.scale):
+        print(f"wrote {path}")
+    print("results: " + ", ".join(str(p) for p in paths.values()))
+
+
+def _report(args: argparse.Namespace) -> None:
+    from laeo_algo.experiments import write_report
+
+    for path in write_report(args.out, args.scale):
+        print(f"wrote {path}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="laeo", description="Offline example-based control (LAEO).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -135,6 +160,28 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--no-progress", action="store_true")
     q.set_defaults(func=_quickstart)
+    from laeo_algo.experiments.specs import EXPERIMENTS, SCALES
+
+    r = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments (resumable), write JSON, tables and figures",
+    )
+    r.add_argument(
+        "experiments", nargs="+", choices=["all", *EXPERIMENTS], help="experiment names or all"
+    )
+    r.add_argument("--scale", default="cpu", choices=list(SCALES))
+    r.add_argument("--out", default="docs/results", help="results folder (SCALE/NAME.json)")
+    r.add_argument("--jobs", type=int, default=1, help="training runs at once (processes)")
+    r.add_argument("--force", action="store_true", help="rerun cells that have results")
+    r.add_argument("--data-dir", default=None, help="dataset root (default $LAEO_DATA_DIR)")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=_reproduce)
+    rr = sub.add_parser(
+        "reproduce-report", help="render results JSON into tables and figures (no training)"
+    )
+    rr.add_argument("--scale", default="cpu", choices=list(SCALES))
+    rr.add_argument("--out", default="docs/results")
+    rr.set_defaults(func=_report)
     return p
 
 

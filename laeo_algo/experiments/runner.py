@@ -1,0 +1,338 @@
+"""Run experiments cell by cell, resumably, and write one JSON file per experiment.
+
+Results live in ``OUT/SCALE/EXPERIMENT.json``. Every finished training run (and its
+evaluations) is written at once (atomically), so an interrupted run resumes where it stopped;
+records already on disk are reused, also across experiments that share a training run.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Cell, EvalTarget, Scale
+
+FORMAT_VERSION = 1
+
+
+def record_key(fit_key: str, target: EvalTarget, scale: Scale) -> str:
+    """Identifies one evaluation of one training run."""
+    episodes = scale.cem_episodes if target.policy != "agent" else scale.eval_episodes
+    return f"{fit_key}|{target.label}|{target.policy}|e{episodes}@{scale.eval_seed}|m{scale.max_eval_steps}"
+
+
+class RandomPolicy:
+    """Uniform random actions (the multitask study's floor), reproducible per episode."""
+
+    def __init__(self, action_space: Any, seed: int) -> None:
+        self.low, self.high = action_space.low, action_space.high
+        self.seed, self._episode = seed, 0
+        self.rng = np.random.default_rng([seed, 0])
+
+    def reset(self) -> None:
+        self._episode += 1
+        self.rng = np.random.default_rng([self.seed, self._episode])
+
+    def act(self, obs: Any) -> np.ndarray:
+        return self.rng.uniform(self.low, self.high).astype(np.float32)
+
+
+def _dataset_path(name: str, data_root: str | None, progress: bool = False) -> Path:
+    from laeo_data import recipes
+
+    return recipes.build(name, root=data_root, progress=progress)
+
+
+def run_fit(
+    cell: Cell, targets: tuple[EvalTarget, ...], scale_name: str, data_root: str | None
+) -> list[dict[str, Any]]:
+    """Train ``cell`` once and evaluate it on every target; one record per target."""
+    import jax
+
+    import laeo_data
+    from laeo_algo.api import fit
+    from laeo_algo.cem import CEMPolicy
+    from laeo_algo.config import config_to_dict, get_config
+    from laeo_algo.evaluate import evaluate, make_env
+
+    scale = SCALES[scale_name]
+    dataset = laeo_data.load(_dataset_path(cell.dataset, data_root), quiet=True)
+    cfg = get_config(scale.preset, method=cell.method)
+    steps = scale.steps_for(cell.dataset)
+    started = time.perf_counter()
+    agent = fit(
+        dataset,
+        cfg,
+        method=cell.method,
+        steps=steps,
+        seed=cell.seed,
+        num_success_examples=cell.num_success_examples,
+        eval_every=0,
+        progress=False,
+    )
+    train_seconds = time.perf_counter() - started
+    fit_key = cell.fit_key(scale)
+    records = []
+    for target in targets:
+        started = time.perf_counter()
+        if target.env_id is None:
+            env = dataset.recover_env()
+            env_id, env_kwargs = dataset.env_id, dict(dataset.env_kwargs)
+        else:
+            env_id, env_kwargs = target.env_id, dict(target.env_kwargs)
+            env = make_env(env_id, **env_kwargs)
+        episodes = scale.eval_episodes
+        if target.policy == "agent":
+            policy: Any = agent
+        else:
+            episodes = scale.cem_episodes
+            if target.policy == "cem":
+                examples = laeo_data.load(
+                    _dataset_path(target.example_dataset or "", data_root), quiet=True
+                ).success_examples.observations
+                example = examples[cell.seed % len(examples)]
+                policy = CEMPolicy.from_agent(agent, example, scale.cem, seed=cell.seed)
+            elif target.policy == "random":
+                policy = RandomPolicy(env.action_space, cell.seed)
+            else:
+                raise ValueError(f"unknown evaluation policy {target.policy!r}")
+        try:
+            result = evaluate(
+                policy, env, episodes, scale.eval_seed, max_steps=scale.max_eval_steps
+            )
+        finally:
+            env.close()
+        records.append(
+            {
+                "key": record_key(fit_key, target, scale),
+                "fit_key": fit_key,
+                "dataset": cell.dataset,
+                "trained_method": cell.method,
+                "method": cell.method if target.policy == "agent" else target.policy,
+                "seed": cell.seed,
+                "num_success_examples": cell.num_success_examples,
+                "eval": target.label,
+                "env_id": env_id,
+                "env_kwargs": env_kwargs,
+                "success_rate": result.success_rate,
+                "successes": [bool(s) for s in result.successes],
+                "episodes": result.episodes,
+                "eval_seed": scale.eval_seed,
+                "steps": steps,
+                "preset": scale.preset,
+                "train_seconds": round(train_seconds, 2),
+                "eval_seconds": round(time.perf_counter() - started, 2),
+                "steps_per_second": _finite_or_none(agent.log.steps_per_second),
+                "final_metrics": {
+                    k: _finite_or_none(v, 5) for k, v in (agent.log.metrics or [{}])[-1].items()
+                },
+                "config": config_to_dict(cfg),
+                "device": jax.devices()[0].platform,
+            }
+        )
+    return records
+
+
+def _finite_or_none(x: float | None, digits: int = 2) -> float | None:
+    # JSON has no NaN; a run of one jitted call has no throughput figure.
+    return round(float(x), digits) if x is not None and np.isfinite(x) else None
+
+
+def _run_fit_args(args: tuple[Any, ...]) -> tuple[Cell, list[dict[str, Any]]]:
+    return args[0], run_fit(*args)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _init_worker() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
+    # One XLA thread per worker process: small networks gain more from one run per core than
+    # from two threads per run.
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    ).strip()
+
+
+def _environment() -> dict[str, Any]:
+    import jax
+
+    import laeo_data
+
+    return {
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "laeo_data": laeo_data.__version__,
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "device": jax.devices()[0].device_kind,
+    }
+
+
+def _write_json(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(payload, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def results_path(out: str | os.PathLike[str], scale: str, experiment: str) -> Path:
+    return Path(out) / scale / f"{experiment}.json"
+
+
+def _load_records(out: Path, scale: str) -> dict[str, dict[str, Any]]:
+    known: dict[str, dict[str, Any]] = {}
+    for path in sorted((out / scale).glob("*.json")):
+        try:
+            payload = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(
+                f"{path} is not valid JSON ({e}); delete it to rerun that experiment"
+            ) from None
+        for rec in payload.get("records", []):
+            known.setdefault(rec["key"], rec)
+    return known
+
+
+def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) -> dict[str, Any]:
+    exp = EXPERIMENTS[name]
+    records: list[dict[str, Any]] = []
+    rows: list[str] = []  # table rows in the experiment's order
+    for cell in cells:
+        for target in cell.evals:
+            row = cell.group if target.label == "default" else target.label
+            if row not in rows:
+                rows.append(row)
+            rec = known.get(record_key(cell.fit_key(scale), target, scale))
+            if rec is not None:
+                records.append({**rec, "experiment": name, "group": cell.group, "row": row})
+    return {
+        "format_version": FORMAT_VERSION,
+        "experiment": name,
+        "number": exp.number,
+        "title": exp.title,
+        "claim": exp.claim,
+        "methods": list(exp.methods),
+        "rows": rows,
+        "plot": exp.plot,
+        "x_label": exp.x_label,
+        "x_values": exp.x_values(scale),
+        "scale": scale.to_dict(),
+        "planned_records": sum(len(c.evals) for c in cells),
+        "records": records,
+    }
+
+
+def run_experiments(
+    names: list[str] | None = None,
+    scale: str = "cpu",
+    out: str | os.PathLike[str] = "docs/results",
+    *,
+    jobs: int = 1,
+    force: bool = False,
+    data_root: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+) -> dict[str, Path]:
+    """Run (or resume) experiments at a scale; returns the JSON path of each experiment.
+
+    ``jobs`` > 1 trains that many cells at once in worker processes (one XLA thread each).
+    ``force`` reruns cells that already have results. ``data_root`` is where datasets are
+    built/found (default ``$LAEO_DATA_DIR``).
+    """
+    if scale not in SCALES:
+        raise KeyError(f"unknown scale {scale!r}; known: {list(SCALES)}")
+    names = list(EXPERIMENTS) if not names else list(names)
+    sc = SCALES[scale]
+    out = Path(out)
+    root = None if data_root is None else str(data_root)
+    cells_of = {n: EXPERIMENTS[n].cells(sc) if n in EXPERIMENTS else None for n in names}
+    unknown = [n for n, c in cells_of.items() if c is None]
+    if unknown:
+        raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
+    known = {} if force else _load_records(out, scale)
+
+    # One unit per distinct training run: its first cell and the union of evaluations needed.
+    units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
+    for cells in cells_of.values():
+        for cell in cells or []:
+            fk = cell.fit_key(sc)
+            missing = [t for t in cell.evals if record_key(fk, t, sc) not in known]
+            if not missing:
+                continue
+            targets = units.setdefault(fk, (cell, []))[1]
+            targets.extend(t for t in missing if t not in targets)
+    env_info = _environment()
+
+    def save() -> dict[str, Path]:
+        paths = {}
+        for n, cells in cells_of.items():
+            payload = _payload(n, sc, cells or [], known)
+            payload["environment"] = env_info
+            paths[n] = results_path(out, scale, n)
+            _write_json(paths[n], payload)
+        return paths
+
+    datasets = sorted(
+        {c.dataset for c, _ in units.values()}
+        | {t.example_dataset for _, ts in units.values() for t in ts if t.example_dataset}
+    )
+    for name in datasets:  # build up front, so workers never build the same dataset twice
+        _dataset_path(name, root, progress=progress)
+    paths = save()
+    total = len(units)
+    if progress:
+        print(f"{scale} scale: {total} training runs to do for {', '.join(names)}", flush=True)
+    started = time.perf_counter()
+
+    def finished(i: int, cell: Cell, records: list[dict[str, Any]]) -> None:
+        for rec in records:
+            known[rec["key"]] = rec
+        save()
+        if progress:
+            rates = ", ".join(f"{r['eval']}:{r['method']}={r['success_rate']:.0%}" for r in records)
+            print(
+                f"[{i}/{total}] {cell.dataset} {cell.method} seed {cell.seed} "
+                f"n={cell.num_success_examples or 'all'}: {rates} "
+                f"(train {records[0]['train_seconds']:.0f} s; {time.perf_counter() - started:.0f} s elapsed)",
+                flush=True,
+            )
+
+    work = [(cell, tuple(targets), scale, root) for cell, targets in units.values()]
+    if jobs <= 1:
+        for i, args in enumerate(work, 1):
+            finished(i, args[0], run_fit(*args))
+    else:
+        pool = mp.get_context("spawn").Pool(jobs, initializer=_init_worker)
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            for i, (cell, records) in enumerate(pool.imap_unordered(_run_fit_args, work), 1):
+                finished(i, cell, records)
+            pool.close()
+        finally:
+            pool.terminate()  # on Ctrl-C / SIGTERM too: no orphaned workers keep training
+            pool.join()
+            signal.signal(signal.SIGTERM, previous)
+    return paths if not units else save()
+
+
+def cell_command(rec: dict[str, Any]) -> str:
+    """The ``laeo train`` command that trains a record's run by hand."""
+    n = rec.get("num_success_examples")
+    extra = f" --num-success-examples {n}" if n is not None else ""
+    return (
+        f"laeo train {rec['dataset']} --method {rec['trained_method']} --preset {rec['preset']} "
+        f"--steps {rec['steps']} --seed {rec['seed']}{extra}"
+    )
+
+
+__all__ = ["RandomPolicy", "cell_command", "results_path", "run_experiments", "run_fit"]

@@ -1,0 +1,373 @@
+"""The paper's seven experiments (SPEC section 5) as lists of cells, at three scales.
+
+A *cell* is one training run (dataset, method, seed, number of success examples) and the
+evaluations made with the trained agent. Experiments share cells where the paper's do (the
+FetchPush-image LAEO run of the benchmark is also the "all examples" point of the examples
+study and the 1x point of the size study); the runner trains each distinct cell once.
+
+Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (what a 2-core CPU machine runs in
+about an hour and a half: small presets, the ``_small`` datasets, 3 seeds) and ``paper`` (the
+paper's datasets and presets, 5 seeds, 8 for the multitask study; for a GPU machine).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from laeo_algo.cem import CEMConfig
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How big every run of an experiment is."""
+
+    name: str
+    preset: str  # config preset of every method
+    dataset_suffix: str  # appended to recipe names ("_small" or "")
+    seeds: tuple[int, ...]
+    multitask_seeds: tuple[int, ...]
+    state_steps: int  # gradient steps on state datasets
+    image_steps: int  # gradient steps on image datasets
+    eval_episodes: int  # per seed and evaluation
+    eval_seed: int  # reset seed of the first evaluation episode (same for every method)
+    num_examples: tuple[int, ...]  # success-example counts of the examples study
+    cem: CEMConfig
+    cem_episodes: int
+    max_eval_steps: int | None = None  # cut evaluation episodes short (tiny scale only)
+    max_groups: int | None = None  # only the first rows of each experiment (tiny scale only)
+    description: str = ""
+
+    def steps_for(self, dataset: str) -> int:
+        return self.image_steps if _is_image(dataset) else self.state_steps
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["cem"] = dataclasses.asdict(self.cem)
+        return d
+
+
+SCALES: dict[str, Scale] = {
+    "tiny": Scale(
+        name="tiny",
+        preset="small",
+        dataset_suffix="_small",
+        seeds=(0,),
+        multitask_seeds=(0,),
+        state_steps=50,
+        image_steps=50,
+        eval_episodes=1,
+        eval_seed=10_000,
+        num_examples=(1,),
+        cem=CEMConfig(iterations=2, population=64, elites=8),
+        cem_episodes=1,
+        max_eval_steps=3,
+        max_groups=1,
+        description="smoke test of the pipeline; the numbers mean nothing",
+    ),
+    "cpu": Scale(
+        name="cpu",
+        preset="small",
+        dataset_suffix="_small",
+        seeds=(0, 1, 2),
+        multitask_seeds=(0, 1, 2),
+        state_steps=1_500,
+        image_steps=200,
+        eval_episodes=10,
+        eval_seed=10_000,
+        num_examples=(1,),
+        cem=CEMConfig(iterations=5, population=1_000, elites=200),
+        cem_episodes=5,
+        description=(
+            "2-core CPU: small presets (hidden 256, repr 64, batch 256 state / 64 image), the "
+            "_small datasets (100-400 episodes), 3 seeds"
+        ),
+    ),
+    "paper": Scale(
+        name="paper",
+        preset="paper",
+        dataset_suffix="",
+        seeds=(0, 1, 2, 3, 4),
+        multitask_seeds=(0, 1, 2, 3, 4, 5, 6, 7),
+        state_steps=500_000,
+        image_steps=500_000,
+        eval_episodes=100,
+        eval_seed=10_000,
+        num_examples=(1, 10, 50, 100, 200),
+        cem=CEMConfig(),
+        cem_episodes=20,
+        description="the paper's datasets and networks (SPEC section 4); for a GPU machine",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class EvalTarget:
+    """One evaluation of a trained cell.
+
+    ``policy``: ``"agent"`` (the trained policy), ``"cem"`` (CEM over the critic towards one
+    success example of ``example_dataset``) or ``"random"`` (uniform random actions). ``env_id``
+    ``None`` means the training dataset's env.
+    """
+
+    label: str
+    policy: str = "agent"
+    env_id: str | None = None
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    example_dataset: str | None = None
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One training run and its evaluations; ``group`` is the table row it belongs to."""
+
+    experiment: str
+    group: str
+    dataset: str
+    method: str
+    seed: int
+    num_success_examples: int | None = None
+    evals: tuple[EvalTarget, ...] = (EvalTarget("default"),)
+
+    def fit_key(self, scale: Scale) -> str:
+        """Identifies the training run: cells with the same key are trained once."""
+        n = "all" if self.num_success_examples is None else self.num_success_examples
+        return f"{self.dataset}|{self.method}|{scale.preset}|{scale.steps_for(self.dataset)}|s{self.seed}|n{n}"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One of the paper's experiments: its cells, its claim, and how to draw it."""
+
+    name: str
+    number: int
+    title: str
+    claim: str  # what the paper states
+    methods: tuple[str, ...]
+    cells: Callable[[Scale], list[Cell]]
+    plot: str = "bars"  # "bars" (groups on x) or "lines" (numeric x from x_values)
+    x_label: str = ""
+    x_values: Callable[[Scale], dict[str, float]] = field(default=lambda s: {})
+
+
+#: Recipes (base names) whose observations are images: they train for ``image_steps``.
+IMAGE_RECIPES = frozenset(
+    {
+        "fetch_reach_image_medium",
+        "fetch_reach_image_hard",
+        "fetch_push_image_medium",
+        "fetch_push_image_0.1x",
+        "fetch_push_image_10x",
+        "fetch_push_occluded_medium",
+    }
+)
+
+
+def _is_image(dataset: str) -> bool:
+    return dataset.removesuffix("_small") in IMAGE_RECIPES
+
+
+def _name(base: str, scale: Scale) -> str:
+    return base + scale.dataset_suffix
+
+
+def _grid(
+    experiment: str,
+    groups: list[tuple[str, str, int | None]],
+    methods: tuple[str, ...],
+    scale: Scale,
+) -> list[Cell]:
+    """Cells of every (group, method, seed); a group is (label, base dataset, num examples)."""
+    return [
+        Cell(experiment, label, _name(base, scale), method, seed, n)
+        for label, base, n in groups[: scale.max_groups]
+        for method in methods
+        for seed in scale.seeds
+    ]
+
+
+BASELINES = ("laeo", "oril", "purl", "bc")
+
+BENCHMARK_TASKS = [
+    ("FetchReach", "fetch_reach_medium", None),
+    ("FetchPush", "fetch_push_medium", None),
+    ("FetchReach-image", "fetch_reach_image_medium", None),
+    ("FetchPush-image", "fetch_push_image_medium", None),
+    ("SawyerWindowOpen", "sawyer_window_open_medium", None),
+    ("SawyerDrawerClose", "sawyer_drawer_close_medium", None),
+]
+
+HARD_TASKS = [
+    ("FetchReach (hard)", "fetch_reach_hard", None),
+    ("FetchPush (hard)", "fetch_push_hard", None),
+    ("FetchReach-image (hard)", "fetch_reach_image_hard", None),
+]
+
+SIZE_TASKS = [
+    ("0.1x", "fetch_push_image_0.1x"),
+    ("1x", "fetch_push_image_medium"),
+    ("10x", "fetch_push_image_10x"),
+]
+
+#: Training episodes of the size study's datasets at each scale (the plot's x axis).
+SIZE_EPISODES = {
+    "paper": {"0.1x": 3_966, "1x": 31_271, "10x": 300_578},
+    "small": {"0.1x": 100, "1x": 200, "10x": 400},
+}
+
+RANDOM_X_SPLITS = ("train", "interpolation", "extrapolation")
+MULTITASK_TASKS = ("close", "half_closed", "open", "reach_near", "reach_medium", "reach_far")
+
+
+def _examples_cells(scale: Scale) -> list[Cell]:
+    groups = [(str(n), "fetch_push_image_medium", n) for n in scale.num_examples]
+    groups.append(("all", "fetch_push_image_medium", None))
+    return _grid("success_examples", groups, ("laeo", "oril"), scale)
+
+
+def _examples_x(scale: Scale) -> dict[str, float]:
+    pool = 500  # every FetchPush-image recipe keeps 500 success examples
+    return {**{str(n): float(n) for n in scale.num_examples}, "all": float(pool)}
+
+
+def _size_cells(scale: Scale) -> list[Cell]:
+    return _grid("dataset_size", [(g, b, None) for g, b in SIZE_TASKS], ("laeo", "oril"), scale)
+
+
+def _size_x(scale: Scale) -> dict[str, float]:
+    table = SIZE_EPISODES["small" if scale.dataset_suffix else "paper"]
+    return {k: float(v) for k, v in table.items()}
+
+
+def _random_x_cells(scale: Scale) -> list[Cell]:
+    evals = tuple(
+        EvalTarget(
+            split, env_id="LAEO/SawyerDrawerRandomX-v0", env_kwargs=(("x_positions", split),)
+        )
+        for split in RANDOM_X_SPLITS
+    )
+    return [
+        Cell(
+            "random_x",
+            "RandomX drawer",
+            _name("sawyer_drawer_random_x_medium", scale),
+            m,
+            s,
+            None,
+            evals,
+        )
+        for m in ("laeo", "gcrl")
+        for s in scale.seeds
+    ]
+
+
+def _multitask_cells(scale: Scale) -> list[Cell]:
+    evals = tuple(
+        EvalTarget(
+            task,
+            policy=policy,
+            env_id="LAEO/SawyerDrawerMultitask-v0",
+            env_kwargs=(("task", task),),
+            example_dataset=_name(f"sawyer_drawer_multitask_{task}", scale),
+        )
+        for task in MULTITASK_TASKS
+        for policy in ("cem", "random")
+    )
+    return [
+        Cell(
+            "multitask",
+            "multitask",
+            _name("sawyer_drawer_random_x_medium", scale),
+            "laeo",
+            s,
+            None,
+            evals,
+        )
+        for s in scale.multitask_seeds
+    ]
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in [
+        Experiment(
+            "benchmark",
+            1,
+            "Benchmark tasks",
+            "LAEO >= ORIL/PURL on every task, clearest on FetchPush, FetchPush-image and "
+            "SawyerWindowOpen; all example-based methods above BC.",
+            BASELINES,
+            lambda s: _grid("benchmark", BENCHMARK_TASKS, BASELINES, s),
+        ),
+        Experiment(
+            "data_quality",
+            2,
+            "Data quality: hard datasets (8-12% successful episodes)",
+            "LAEO still matches or beats the baselines on the hard datasets.",
+            BASELINES,
+            lambda s: _grid("data_quality", HARD_TASKS, BASELINES, s),
+        ),
+        Experiment(
+            "success_examples",
+            3,
+            "Number of success examples (FetchPush-image)",
+            "LAEO's success stays flat from 200 down to 1 success example; ORIL degrades.",
+            ("laeo", "oril"),
+            _examples_cells,
+            plot="lines",
+            x_label="success examples",
+            x_values=_examples_x,
+        ),
+        Experiment(
+            "dataset_size",
+            4,
+            "Dataset size (FetchPush-image 0.1x, 1x, 10x)",
+            "LAEO keeps improving with more data; ORIL plateaus.",
+            ("laeo", "oril"),
+            _size_cells,
+            plot="lines",
+            x_label="dataset episodes",
+            x_values=_size_x,
+        ),
+        Experiment(
+            "partial_observability",
+            5,
+            "Partial observability (FetchPush, occluding camera)",
+            "LAEO 51.9% vs ORIL 33.9% success.",
+            ("laeo", "oril"),
+            lambda s: _grid(
+                "partial_observability",
+                [("FetchPush-occluded", "fetch_push_occluded_medium", None)],
+                ("laeo", "oril"),
+                s,
+            ),
+        ),
+        Experiment(
+            "random_x",
+            6,
+            "RandomX drawer: generalisation over the drawer's X position",
+            "LAEO above goal-conditioned contrastive RL on in-distribution, interpolation and "
+            "extrapolation X positions.",
+            ("laeo", "gcrl"),
+            _random_x_cells,
+        ),
+        Experiment(
+            "multitask",
+            7,
+            "Multitask critic: CEM over the RandomX critic on six drawer tasks",
+            "CEM over one critic reaches non-zero success on all six tasks; random actions 0%.",
+            ("cem", "random"),
+            _multitask_cells,
+        ),
+    ]
+}
+
+
+def experiment_cells(names: list[str], scale: Scale) -> list[Cell]:
+    """Every cell of the named experiments at ``scale`` (in experiment order)."""
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
+    return [c for n in names for c in EXPERIMENTS[n].cells(scale)]

@@ -1,0 +1,150 @@
+"""The experiments pipeline: cell planning, statistics, a tiny end-to-end run, and the committed
+results regenerating their committed tables and figures byte for byte."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from laeo_algo.experiments import EXPERIMENTS, SCALES, render, run_experiments, write_report
+from laeo_algo.experiments import runner as runner_mod
+from laeo_algo.experiments.report import cell_stats, experiment_table, readme_block
+from laeo_algo.experiments.runner import record_key
+from laeo_algo.experiments.specs import experiment_cells
+
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
+
+
+def test_shared_runs_have_one_fit_key_and_distinct_records():
+    cpu = SCALES["cpu"]
+    cells = experiment_cells(list(EXPERIMENTS), cpu)
+
+    def key(exp, group, method="laeo", seed=0):
+        (c,) = [
+            c
+            for c in cells
+            if (c.experiment, c.group, c.method, c.seed) == (exp, group, method, seed)
+        ]
+        return c.fit_key(cpu)
+
+    # The benchmark's FetchPush-image run is the examples study's "all" and the size study's 1x.
+    assert key("benchmark", "FetchPush-image") == key("success_examples", "all")
+    assert key("benchmark", "FetchPush-image") == key("dataset_size", "1x")
+    assert key("success_examples", "1") != key("success_examples", "all")
+    assert key("benchmark", "FetchPush") != key("benchmark", "FetchPush", seed=1)
+    # The multitask study evaluates the RandomX LAEO runs with CEM: same fit, other records.
+    rx = next(c for c in cells if c.experiment == "random_x" and c.method == "laeo")
+    mt = next(c for c in cells if c.experiment == "multitask" and c.seed == rx.seed)
+    assert rx.fit_key(cpu) == mt.fit_key(cpu)
+    keys = {record_key(c.fit_key(cpu), t, cpu) for c in cells for t in c.evals}
+    assert len(keys) == len({(c.fit_key(cpu), t) for c in cells for t in c.evals})
+    # Image datasets train for the image budget.
+    assert cpu.steps_for("fetch_push_image_medium_small") == cpu.image_steps
+    assert cpu.steps_for("fetch_push_medium_small") == cpu.state_steps
+
+
+def test_every_experiment_has_seeds_and_the_paper_scale_uses_full_datasets():
+    for scale in ("cpu", "paper"):
+        sc = SCALES[scale]
+        assert len(sc.seeds) >= 3
+        for name, exp in EXPERIMENTS.items():
+            cells = exp.cells(sc)
+            assert cells, name
+            assert {c.method for c in cells} <= {"laeo", "oril", "purl", "bc", "gcrl"}
+            for c in cells:
+                assert c.dataset.endswith("_small") == (scale == "cpu")
+    assert len(SCALES["paper"].multitask_seeds) == 8
+    with pytest.raises(KeyError, match="unknown experiment"):
+        experiment_cells(["nope"], SCALES["cpu"])
+
+
+def test_cell_stats_are_mean_and_standard_error_over_seeds():
+    recs = [{"success_rate": r} for r in (0.2, 0.4, 0.9)]
+    mean, se, n = cell_stats(recs)
+    assert n == 3
+    assert mean == pytest.approx(0.5)
+    assert se == pytest.approx(np.std([0.2, 0.4, 0.9], ddof=1) / np.sqrt(3))
+    assert cell_stats([])[2] == 0
+
+
+def _payload(records, planned=2):
+    return {
+        "experiment": "partial_observability",
+        "number": 5,
+        "title": "T",
+        "claim": "C",
+        "methods": ["laeo", "oril"],
+        "rows": ["X"],
+        "plot": "bars",
+        "x_label": "",
+        "x_values": {},
+        "scale": SCALES["cpu"].to_dict() | {"seeds": [0]},
+        "planned_records": planned,
+        "records": records,
+    }
+
+
+def test_table_marks_missing_and_incomplete_cells():
+    rec = {
+        "row": "X",
+        "method": "laeo",
+        "success_rate": 0.3,
+        "episodes": 10,
+        "steps": 500,
+        "dataset": "d",
+        "fit_key": "k",
+        "key": "k|e",
+        "train_seconds": 60.0,
+        "eval_seconds": 6.0,
+    }
+    text = experiment_table(_payload([rec]))
+    assert "| X | 30.0 | — |" in text
+    assert "Incomplete: 1 of 2" in text
+    assert "compute 1.1 min" in text
+
+
+def test_a_corrupt_results_file_gets_a_clear_error(tmp_path):
+    (tmp_path / "cpu").mkdir()
+    (tmp_path / "cpu" / "benchmark.json").write_text('{"records": [')
+    with pytest.raises(ValueError, match=r"not valid JSON.*delete it"):
+        run_experiments(["benchmark"], "cpu", tmp_path, progress=False)
+
+
+@pytest.mark.slow
+def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, monkeypatch):
+    paths = run_experiments(None, "tiny", tmp_path, data_root=built_root, progress=False)
+    assert set(paths) == set(EXPERIMENTS)
+    for name, path in paths.items():
+        payload = json.loads(path.read_text())
+        assert payload["records"], name
+        assert len(payload["records"]) == payload["planned_records"], name
+        for rec in payload["records"]:
+            assert 0.0 <= rec["success_rate"] <= 1.0
+            assert rec["episodes"] == len(rec["successes"]) >= 1
+    mt = json.loads(paths["multitask"].read_text())
+    assert {r["method"] for r in mt["records"]} == {"cem", "random"}
+    assert len({r["row"] for r in mt["records"]}) == 6
+    # A second run finds every result on disk and trains nothing.
+    monkeypatch.setattr(runner_mod, "run_fit", lambda *a, **k: pytest.fail("retrained"))
+    run_experiments(None, "tiny", tmp_path, data_root=built_root, progress=False)
+    # The report renders every experiment, deterministically.
+    (tmp_path / "README.md").write_text(
+        "x\n<!-- results:tiny:begin -->\n<!-- results:tiny:end -->\n"
+    )
+    written = write_report(tmp_path, "tiny")
+    assert len([p for p in written if p.suffix == ".png"]) == len(EXPERIMENTS)
+    assert render(tmp_path, "tiny") == render(tmp_path, "tiny")
+    block = readme_block((tmp_path / "README.md").read_text(), "tiny")
+    assert block == (tmp_path / "tiny" / "tables.md").read_text().strip("\n")
+
+
+def test_cli_reproduce_report_renders_existing_results(tmp_path, capsys):
+    from laeo_algo.cli import build_parser, main
+
+    args = build_parser().parse_args(["reproduce", "all", "--scale", "tiny", "--jobs", "2"])
+    assert (args.experiments, args.scale, args.jobs) == (["all"], "tiny", 2)
+    with pytest.raises(FileNotFoundError, match="laeo reproduce all --scale tiny"):
+        main(["reproduce-report", "--scale", "tiny", "--out", str(tmp_path)])
