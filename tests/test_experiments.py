@@ -3,6 +3,7 @@ results regenerating their committed tables and figures byte for byte."""
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -139,6 +140,28 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
     assert render(tmp_path, "tiny") == render(tmp_path, "tiny")
     block = readme_block((tmp_path / "README.md").read_text(), "tiny")
     assert block == (tmp_path / "tiny" / "tables.md").read_text().strip("\n")
+
+
+def test_committed_cpu_results_regenerate_the_committed_tables_and_figures():
+    from PIL import Image
+
+    files = render(RESULTS, "cpu")
+    tables = files.pop("cpu/tables.md")
+    committed_tables = (RESULTS / "cpu" / "tables.md").read_text()
+    assert committed_tables.encode().replace(b"\r\n", b"\n") == tables
+    block = readme_block((RESULTS / "README.md").read_text(), "cpu")
+    assert block == tables.decode().strip("\n")
+    drawn_with = files.pop("cpu/figures.txt")
+    same_matplotlib = (RESULTS / "cpu" / "figures.txt").read_bytes() == drawn_with
+    for rel, content in files.items():
+        committed = RESULTS / rel
+        assert committed.exists(), f"{rel} is not committed; run `laeo reproduce-report`"
+        if same_matplotlib:
+            assert committed.read_bytes() == content, f"{rel} differs from what its JSON renders"
+        else:  # another matplotlib draws text a little differently: same plot, near pixels
+            a = np.asarray(Image.open(committed).convert("RGB"), dtype=np.float64)
+            b = np.asarray(Image.open(io.BytesIO(content)).convert("RGB"), dtype=np.float64)
+            assert a.shape == b.shape and np.abs(a - b).mean() < 8.0, rel
 
 
 def test_cli_reproduce_report_renders_existing_results(tmp_path, capsys):

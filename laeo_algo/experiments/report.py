@@ -182,6 +182,8 @@ def _figure(payload: dict[str, Any]) -> bytes:
 
 def render(results_dir: str | os.PathLike[str], scale: str) -> dict[str, bytes]:
     """The generated files of a scale (path relative to ``results_dir`` -> content)."""
+    import matplotlib
+
     payloads = load_results(results_dir, scale)
     first = payloads[0]
     env = first.get("environment", {})
@@ -201,6 +203,8 @@ def render(results_dir: str | os.PathLike[str], scale: str) -> dict[str, bytes]:
         files[fig_path] = _figure(p)
         parts.append(experiment_table(p, figure=fig_path))
     files[f"{scale}/tables.md"] = "\n".join(parts).encode()
+    # Other matplotlib versions draw text slightly differently; the tests read this.
+    files[f"{scale}/figures.txt"] = f"matplotlib {matplotlib.__version__}\n".encode()
     return files
 
 
