@@ -6,7 +6,7 @@ FetchPush-image LAEO run of the benchmark is also the "all examples" point of th
 study and the 1x point of the size study); the runner trains each distinct cell once.
 
 Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (what a 2-core CPU machine runs in
-about an hour and a half: small presets, the ``_small`` datasets, 3 seeds) and ``paper`` (the
+about an hour: small presets, the ``_small`` datasets, 3 seeds) and ``paper`` (the
 paper's datasets and presets, 5 seeds, 8 for the multitask study; for a GPU machine).
 """
 
