@@ -131,6 +131,16 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
     # A second run finds every result on disk and trains nothing.
     monkeypatch.setattr(runner_mod, "run_fit", lambda *a, **k: pytest.fail("retrained"))
     run_experiments(None, "tiny", tmp_path, data_root=built_root, progress=False)
+    # A forced rerun that dies keeps every record already on disk.
+    before = {n: json.loads(p.read_text())["records"] for n, p in paths.items()}
+
+    def crash(*args, **kwargs):
+        raise RuntimeError("interrupted")
+
+    monkeypatch.setattr(runner_mod, "run_fit", crash)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        run_experiments(None, "tiny", tmp_path, data_root=built_root, force=True, progress=False)
+    assert {n: json.loads(p.read_text())["records"] for n, p in paths.items()} == before
     # The report renders every experiment, deterministically.
     (tmp_path / "README.md").write_text(
         "x\n<!-- results:tiny:begin -->\n<!-- results:tiny:end -->\n"

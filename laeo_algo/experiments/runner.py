@@ -259,14 +259,17 @@ def run_experiments(
     unknown = [n for n, c in cells_of.items() if c is None]
     if unknown:
         raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
-    known = {} if force else _load_records(out, scale)
+    # Records on disk stay in the files until a rerun replaces them, also with ``force``, so an
+    # interrupted forced rerun loses nothing.
+    known = _load_records(out, scale)
+    done = {} if force else known
 
     # One unit per distinct training run: its first cell and the union of evaluations needed.
     units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
     for cells in cells_of.values():
         for cell in cells or []:
             fk = cell.fit_key(sc)
-            missing = [t for t in cell.evals if record_key(fk, t, sc) not in known]
+            missing = [t for t in cell.evals if record_key(fk, t, sc) not in done]
             if not missing:
                 continue
             targets = units.setdefault(fk, (cell, []))[1]
