@@ -31,13 +31,18 @@ def checkpoint_path(path: str | os.PathLike[str]) -> Path:
 def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, Any]) -> Path:
     """Write ``state`` + JSON-able ``meta`` atomically (temp file in the same dir, then rename)."""
     target = checkpoint_path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
     state_dict = jax.tree_util.tree_map(
         np.asarray, flax.serialization.to_state_dict(jax.device_get(state))
     )
     blob = flax.serialization.msgpack_serialize(
         {"format": FORMAT, "version": VERSION, "meta": json.dumps(meta), "state": state_dict}
     )
+    return write_atomic(target, blob)
+
+
+def write_atomic(target: Path, blob: bytes) -> Path:
+    """Write ``blob`` to ``target`` all or nothing: temp file in the same dir, fsync, rename."""
+    target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=target.name + ".", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

@@ -291,13 +291,15 @@ def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
     )
 
 
+def _render_source(recipe: Recipe) -> Recipe:
+    """The collect recipe a render recipe re-renders (inline dict or a recipe name)."""
+    src = recipe.render_from
+    return parse_recipe(src) if isinstance(src, dict) else get_recipe(str(src))
+
+
 def _build_render(recipe: Recipe, runner: _Runner):
     """Collect the source recipe's episodes (a prefix of the same seeded stream) and render them."""
-    source = (
-        parse_recipe(recipe.render_from)
-        if isinstance(recipe.render_from, dict)
-        else get_recipe(recipe.render_from)
-    )
+    source = _render_source(recipe)
     if source.kind != "collect":
         raise ValueError(f"{recipe.name}: render_from must name a 'collect' recipe")
     episodes = recipe.episodes or source.episodes
@@ -352,10 +354,7 @@ def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:
     def fields(r: Recipe) -> dict[str, Any]:
         return {f: getattr(r, f) for f in Recipe.__dataclass_fields__ if f != "raw"}
 
-    source = None
-    if recipe.kind == "render":
-        src = recipe.render_from
-        source = src if isinstance(src, dict) else fields(get_recipe(str(src)))
+    source = fields(_render_source(recipe)) if recipe.kind == "render" else None
     return {"recipe": fields(recipe), "source": source, "laeo_data": __version__}
 
 

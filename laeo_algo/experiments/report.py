@@ -30,17 +30,29 @@ METHOD_NAMES = {
 }
 
 
-def load_results(results_dir: str | os.PathLike[str], scale: str) -> list[dict[str, Any]]:
-    """The experiment payloads of a scale, in experiment order."""
-    folder = Path(results_dir) / scale
-    payloads = []
+def read_payloads(results_dir: str | os.PathLike[str], scale: str) -> dict[str, dict[str, Any]]:
+    """Experiment name -> payload of every results file of a scale, in experiment order."""
+    payloads = {}
     for name in EXPERIMENTS:
-        path = folder / f"{name}.json"
-        if path.exists():
-            payloads.append(json.loads(path.read_text()))
+        path = Path(results_dir) / scale / f"{name}.json"
+        if not path.exists():
+            continue
+        try:
+            payloads[name] = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(
+                f"{path} is not valid JSON ({e}); delete it to rerun that experiment"
+            ) from None
+    return payloads
+
+
+def load_results(results_dir: str | os.PathLike[str], scale: str) -> list[dict[str, Any]]:
+    """The experiment payloads of a scale, in experiment order (at least one)."""
+    payloads = list(read_payloads(results_dir, scale).values())
     if not payloads:
         raise FileNotFoundError(
-            f"no experiment results in {folder}; run `laeo reproduce all --scale {scale}` first"
+            f"no experiment results in {Path(results_dir) / scale}; "
+            f"run `laeo reproduce all --scale {scale}` first"
         )
     return payloads
 
@@ -234,7 +246,7 @@ def write_report(results_dir: str | os.PathLike[str], scale: str) -> list[Path]:
     if readme.exists():
         text = readme.read_text()
         begin, end = _markers(scale)
-        if readme_block(text, scale) is not None:
+        if begin in text and end in text:
             head, rest = text.split(begin, 1)
             tail = rest.split(end, 1)[1]
             table = files[f"{scale}/tables.md"].decode().strip("\n")

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from laeo_algo.checkpoint import write_atomic
+from laeo_algo.experiments.report import read_payloads
 from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Cell, EvalTarget, Scale
 
 FORMAT_VERSION = 1
@@ -25,7 +27,7 @@ FORMAT_VERSION = 1
 
 def record_key(fit_key: str, target: EvalTarget, scale: Scale) -> str:
     """Identifies one evaluation of one training run."""
-    episodes = scale.cem_episodes if target.policy != "agent" else scale.eval_episodes
+    episodes = scale.episodes_for(target.policy)
     return f"{fit_key}|{target.label}|{target.policy}|e{episodes}@{scale.eval_seed}|m{scale.max_eval_steps}"
 
 
@@ -89,24 +91,25 @@ def run_fit(
         else:
             env_id, env_kwargs = target.env_id, dict(target.env_kwargs)
             env = make_env(env_id, **env_kwargs)
-        episodes = scale.eval_episodes
         if target.policy == "agent":
             policy: Any = agent
+        elif target.policy == "cem":
+            examples = laeo_data.load(
+                _dataset_path(target.example_dataset or "", data_root), quiet=True
+            ).success_examples.observations
+            example = examples[cell.seed % len(examples)]
+            policy = CEMPolicy.from_agent(agent, example, scale.cem, seed=cell.seed)
+        elif target.policy == "random":
+            policy = RandomPolicy(env.action_space, cell.seed)
         else:
-            episodes = scale.cem_episodes
-            if target.policy == "cem":
-                examples = laeo_data.load(
-                    _dataset_path(target.example_dataset or "", data_root), quiet=True
-                ).success_examples.observations
-                example = examples[cell.seed % len(examples)]
-                policy = CEMPolicy.from_agent(agent, example, scale.cem, seed=cell.seed)
-            elif target.policy == "random":
-                policy = RandomPolicy(env.action_space, cell.seed)
-            else:
-                raise ValueError(f"unknown evaluation policy {target.policy!r}")
+            raise ValueError(f"unknown evaluation policy {target.policy!r}")
         try:
             result = evaluate(
-                policy, env, episodes, scale.eval_seed, max_steps=scale.max_eval_steps
+                policy,
+                env,
+                scale.episodes_for(target.policy),
+                scale.eval_seed,
+                max_steps=scale.max_eval_steps,
             )
         finally:
             env.close()
@@ -180,10 +183,7 @@ def _environment() -> dict[str, Any]:
 
 
 def _write_json(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_atomic(path, (json.dumps(payload, indent=1) + "\n").encode())
 
 
 def results_path(out: str | os.PathLike[str], scale: str, experiment: str) -> Path:
@@ -192,13 +192,7 @@ def results_path(out: str | os.PathLike[str], scale: str, experiment: str) -> Pa
 
 def _load_records(out: Path, scale: str) -> dict[str, dict[str, Any]]:
     known: dict[str, dict[str, Any]] = {}
-    for path in sorted((out / scale).glob("*.json")):
-        try:
-            payload = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(
-                f"{path} is not valid JSON ({e}); delete it to rerun that experiment"
-            ) from None
+    for payload in read_payloads(out, scale).values():
         for rec in payload.get("records", []):
             known.setdefault(rec["key"], rec)
     return known
@@ -328,14 +322,4 @@ def run_experiments(
     return paths if not units else save()
 
 
-def cell_command(rec: dict[str, Any]) -> str:
-    """The ``laeo train`` command that trains a record's run by hand."""
-    n = rec.get("num_success_examples")
-    extra = f" --num-success-examples {n}" if n is not None else ""
-    return (
-        f"laeo train {rec['dataset']} --method {rec['trained_method']} --preset {rec['preset']} "
-        f"--steps {rec['steps']} --seed {rec['seed']}{extra}"
-    )
-
-
-__all__ = ["RandomPolicy", "cell_command", "results_path", "run_experiments", "run_fit"]
+__all__ = ["RandomPolicy", "results_path", "run_experiments", "run_fit"]

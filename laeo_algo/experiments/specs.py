@@ -43,6 +43,10 @@ class Scale:
     def steps_for(self, dataset: str) -> int:
         return self.image_steps if _is_image(dataset) else self.state_steps
 
+    def episodes_for(self, policy: str) -> int:
+        """Evaluation episodes per seed of an ``EvalTarget.policy`` (planners get fewer)."""
+        return self.eval_episodes if policy == "agent" else self.cem_episodes
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["cem"] = dataclasses.asdict(self.cem)
