@@ -36,10 +36,17 @@ def test_shared_runs_have_one_fit_key_and_distinct_records():
     assert key("benchmark", "FetchPush-image") == key("dataset_size", "1x")
     assert key("success_examples", "1") != key("success_examples", "all")
     assert key("benchmark", "FetchPush") != key("benchmark", "FetchPush", seed=1)
-    # The multitask study evaluates the RandomX LAEO runs with CEM: same fit, other records.
+    # The multitask study plans over RandomX LAEO critics. At the paper scale they are the
+    # RandomX study's runs (same fit, other records); the cpu scale trains them longer.
     rx = next(c for c in cells if c.experiment == "random_x" and c.method == "laeo")
     mt = next(c for c in cells if c.experiment == "multitask" and c.seed == rx.seed)
-    assert rx.fit_key(cpu) == mt.fit_key(cpu)
+    assert mt.steps(cpu) == cpu.cem_critic_steps != rx.steps(cpu) == cpu.state_steps
+    assert rx.fit_key(cpu) != mt.fit_key(cpu)
+    paper = SCALES["paper"]
+    paper_cells = experiment_cells(["random_x", "multitask"], paper)
+    rx_p = next(c for c in paper_cells if c.experiment == "random_x" and c.method == "laeo")
+    mt_p = next(c for c in paper_cells if c.experiment == "multitask" and c.seed == rx_p.seed)
+    assert rx_p.fit_key(paper) == mt_p.fit_key(paper)
     keys = {record_key(c.fit_key(cpu), t, cpu) for c in cells for t in c.evals}
     assert len(keys) == len({(c.fit_key(cpu), t) for c in cells for t in c.evals})
     # Image datasets train for the image budget.

@@ -68,7 +68,7 @@ def run_fit(
     scale = SCALES[scale_name]
     dataset = laeo_data.load(_dataset_path(cell.dataset, data_root), quiet=True)
     cfg = get_config(scale.preset, method=cell.method)
-    steps = scale.steps_for(cell.dataset)
+    steps = cell.steps(scale)
     started = time.perf_counter()
     agent = fit(
         dataset,

@@ -37,6 +37,9 @@ class Scale:
     cem: CEMConfig
     cem_episodes: int
     max_eval_steps: int | None = None  # cut evaluation episodes short (tiny scale only)
+    # Gradient steps of the critics CEM plans over (None: state_steps). CEM needs a sharper
+    # critic than the actor does: at 1,500 or 4,000 small steps it succeeded on no drawer task.
+    cem_critic_steps: int | None = None
     max_groups: int | None = None  # only the first rows of each experiment (tiny scale only)
     description: str = ""
 
@@ -84,6 +87,7 @@ SCALES: dict[str, Scale] = {
         num_examples=(1,),
         cem=CEMConfig(iterations=5, population=1_000, elites=200),
         cem_episodes=5,
+        cem_critic_steps=12_000,
         description=(
             "2-core CPU: small presets (hidden 256, repr 64, batch 256 state / 64 image), the "
             "_small datasets (100-400 episodes), 3 seeds"
@@ -138,7 +142,14 @@ class Cell:
     def fit_key(self, scale: Scale) -> str:
         """Identifies the training run: cells with the same key are trained once."""
         n = "all" if self.num_success_examples is None else self.num_success_examples
-        return f"{self.dataset}|{self.method}|{scale.preset}|{scale.steps_for(self.dataset)}|s{self.seed}|n{n}"
+        return f"{self.dataset}|{self.method}|{scale.preset}|{self.steps(scale)}|s{self.seed}|n{n}"
+
+    def steps(self, scale: Scale) -> int:
+        """Gradient steps of this run (critics that CEM plans over may train longer)."""
+        planned = any(t.policy == "cem" for t in self.evals)
+        if planned and scale.cem_critic_steps is not None:
+            return scale.cem_critic_steps
+        return scale.steps_for(self.dataset)
 
 
 @dataclass(frozen=True)
