@@ -3,24 +3,24 @@
 SPEC section 5 item 7 (paper appendix "Multitask Critic"): train the critic on RandomX data,
 then at test time run CEM over ``min_h f_h(s, a, g)`` with ``g`` one success example of a
 multitask task. The critic here: the ``small`` preset, 12,000 steps on
-``sawyer_drawer_random_x_medium_small`` (90 train episodes), training seed 2.
+``sawyer_drawer_random_x_medium_small`` (90 train episodes), training seed 0.
 
-Measured in issue 5 (2 CPU cores; CEM 4 rounds x 1,000 samples, 100 elites, episodes of 150
-steps, reset seeds 0-15, CEM key 0):
+Measured in issue 5 on fresh builds of the ``_small`` datasets (2 CPU cores; CEM 4 rounds x
+1,000 samples, 100 elites, episodes of 150 steps, reset seeds 0-15, CEM key 0), successes out of
+16 for training seeds 0 / 1 / 2:
 
-* ``half_closed`` (push the open drawer 0.01-0.04 m in): 16/16 episodes for training seed 2
-  (first success at steps 27-48), 3/16 for seed 0, 5/16 for seed 1. Uniform random actions:
-  0/32. The test asserts at least one CEM success and no random success, on seed 2.
-* The other five tasks, seed 2, 8 episodes each: 0/8 on all of them. ``close`` needs more
-  training: seed 0 at 24,000 steps closed it 8/8 (half_closed 3/16). After 4,000 steps (the
-  budget of the first attempt) CEM succeeded on no task reliably (half_closed 1/8, 0/8, 0/8 for
-  seeds 0-2). The paper-size RandomX data (3,600 train episodes) at 12,000 steps: half_closed
-  0/8, 6/8, 8/8 for seeds 0-2, so more data alone does not make it reliable.
-* The critic ranks the scripted expert's action above most uniform random actions along an
-  expert ``close`` rollout: mean percentile 0.95 (seed 2; 0.98 for seeds 0 and 1 at 12,000
-  steps, 0.92 / 0.94 / 0.66 at 4,000).
+* ``half_closed`` (push the open drawer about 0.02 m in): 8 / 14 / 0;
+* ``reach_near`` (hand to a point in front of the drawer): 0 / 0 / 13;
+* ``close``: 0 / 0 / 0 (seed 2); ``open``, ``reach_medium``, ``reach_far``: 0/8 each (seed 2).
 
-Training dominates the module's time (about 3-4 minutes on 2 CPU cores).
+Which of the two tasks a critic solves depends on the seed, but every seed solves one of them,
+so the test asserts at least one CEM success over both tasks (16 episodes each), more than
+uniform random actions get on the same resets (0/16 on ``half_closed``, 1/16 on
+``reach_near``), and no random success on ``half_closed``. After 4,000 steps CEM succeeded on no task reliably;
+at 12,000 steps the critic also ranks the scripted expert's action above most random actions
+along an expert ``close`` rollout (second test).
+
+Training dominates the module's time (about 3-5 minutes on 2 CPU cores).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ import laeo_data
 from laeo_algo.cem import CEMConfig, CEMPolicy, population_score
 from laeo_algo.config import get_config
 from laeo_algo.evaluate import make_env
+from laeo_algo.experiments.runner import RandomPolicy
 
 ENV_ID = "LAEO/SawyerDrawerMultitask-v0"
 #: A test-budget CEM (the paper's is 10 x 10,000 / 2,000: ~25x the compute per env step).
@@ -43,10 +44,10 @@ TEST_CEM = CEMConfig(iterations=4, population=1_000, elites=100)
 
 @pytest.fixture(scope="module")
 def drawer_agent(build_small):
-    """The small LAEO preset trained 12,000 steps on the small RandomX drawer dataset."""
+    """The small LAEO preset trained 12,000 steps on the small RandomX drawer dataset (seed 0)."""
     dataset = laeo_data.load(build_small("sawyer_drawer_random_x_medium_small"), quiet=True)
     cfg = get_config("small", method="laeo")
-    return laeo_algo.fit(dataset, cfg, steps=12_000, seed=2, eval_every=0, progress=False)
+    return laeo_algo.fit(dataset, cfg, steps=12_000, seed=0, eval_every=0, progress=False)
 
 
 def _example(build_small, task: str) -> np.ndarray:
@@ -55,22 +56,28 @@ def _example(build_small, task: str) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_cem_over_randomx_critic_closes_drawer_halfway(drawer_agent, build_small) -> None:
-    example = _example(build_small, "half_closed")
-    env = make_env(ENV_ID, task="half_closed")
-    try:
-        cem = laeo_algo.evaluate(
-            CEMPolicy.from_agent(drawer_agent, example, TEST_CEM, seed=0), env, 16, seed=0
-        )
-        rng = np.random.default_rng(0)
-        rand = laeo_algo.evaluate(
-            lambda obs: rng.uniform(-1.0, 1.0, 4).astype(np.float32), env, 16, seed=0
-        )
-    finally:
-        env.close()
-    assert env.spec.max_episode_steps == 150
-    assert cem.successes.sum() >= 1, cem.first_success_step
-    assert rand.successes.sum() == 0, rand.first_success_step
+def test_cem_over_randomx_critic_solves_a_multitask_drawer_task(drawer_agent, build_small) -> None:
+    cem_successes, random_successes = {}, {}
+    for task in ("half_closed", "reach_near"):
+        env = make_env(ENV_ID, task=task)
+        try:
+            policy = CEMPolicy.from_agent(
+                drawer_agent, _example(build_small, task), TEST_CEM, seed=0
+            )
+            cem = laeo_algo.evaluate(policy, env, 16, seed=0)
+            rand = laeo_algo.evaluate(RandomPolicy(env.action_space, seed=0), env, 16, seed=0)
+        finally:
+            env.close()
+        assert env.spec.max_episode_steps == 150
+        cem_successes[task] = int(cem.successes.sum())
+        random_successes[task] = int(rand.successes.sum())
+    # Random actions reach reach_near's target now and then (1 of 16 measured), never as often.
+    assert sum(cem_successes.values()) >= 1, (cem_successes, random_successes)
+    assert sum(cem_successes.values()) > sum(random_successes.values()) + 2, (
+        cem_successes,
+        random_successes,
+    )
+    assert random_successes["half_closed"] == 0, random_successes
 
 
 @pytest.mark.slow

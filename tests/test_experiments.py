@@ -132,6 +132,7 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
         for rec in payload["records"]:
             assert 0.0 <= rec["success_rate"] <= 1.0
             assert rec["episodes"] == len(rec["successes"]) >= 1
+            assert len(rec["dataset_sha256"]) == 64, name
     mt = json.loads(paths["multitask"].read_text())
     assert {r["method"] for r in mt["records"]} == {"cem", "random"}
     assert len({r["row"] for r in mt["records"]}) == 6

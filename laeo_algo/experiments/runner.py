@@ -118,6 +118,8 @@ def run_fit(
                 "key": record_key(fit_key, target, scale),
                 "fit_key": fit_key,
                 "dataset": cell.dataset,
+                # Which build of the dataset: a rebuild by other code gives another hash.
+                "dataset_sha256": dataset.metadata.get("content_sha256"),
                 "trained_method": cell.method,
                 "method": cell.method if target.policy == "agent" else target.policy,
                 "seed": cell.seed,
