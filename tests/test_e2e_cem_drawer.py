@@ -11,14 +11,14 @@ Measured in issue 5 on fresh builds of the ``_small`` datasets (2 CPU cores; CEM
 
 * ``half_closed`` (push the open drawer about 0.02 m in): 8 / 14 / 0;
 * ``reach_near`` (hand to a point in front of the drawer): 0 / 0 / 13;
-* ``close``: 0 / 0 / 0 (seed 2); ``open``, ``reach_medium``, ``reach_far``: 0/8 each (seed 2).
+* seed 2 only: ``close`` 0/16; ``open``, ``reach_medium``, ``reach_far`` 0/8 each.
 
-Which of the two tasks a critic solves depends on the seed, but every seed solves one of them,
-so the test asserts at least one CEM success over both tasks (16 episodes each), more than
-uniform random actions get on the same resets (0/16 on ``half_closed``, 1/16 on
-``reach_near``), and no random success on ``half_closed``. After 4,000 steps CEM succeeded on no task reliably;
-at 12,000 steps the critic also ranks the scripted expert's action above most random actions
-along an expert ``close`` rollout (second test).
+Which of the two tasks a critic solves depends on the seed, but every seed solves one of them.
+So the test asserts at least one CEM success over both tasks (16 episodes each), at least three
+more than uniform random actions get on the same resets (measured 0/16 on ``half_closed`` and
+1/16 on ``reach_near``), and no random success on ``half_closed``. After 4,000 steps CEM
+succeeded on no task reliably. The second test asserts that the critic ranks the scripted
+expert's action above most random actions along an expert ``close`` rollout.
 
 Training dominates the module's time (about 3-5 minutes on 2 CPU cores).
 """
