@@ -265,44 +265,114 @@ class Dataset:
         return gym.make(self.env_id, **{**self.env_kwargs, **overrides})
 
 
-def concat_episodes(episodes: Sequence[dict[str, np.ndarray]]) -> Split:
+#: Keys of an episode dict: required ones, then optional per-step and per-episode ones.
+EPISODE_REQUIRED_KEYS = ("observations", "actions", "success")
+EPISODE_STEP_KEYS = ("images", "qpos", "qvel")
+EPISODE_SCALAR_KEYS = ("reset_seed", "policy_params")
+
+
+def concat_episodes(
+    episodes: Sequence[dict[str, Any]],
+    *,
+    policy_param_names: Sequence[str] | None = None,
+    what: str = "episodes",
+) -> Split:
     """Build a :class:`Split` from per-episode dicts.
 
     Each dict holds ``observations`` (T+1, d), ``actions`` (T, a), ``success`` (T+1,) and
     optionally ``images`` (T+1, H, W, C), ``qpos``/``qvel`` (T+1, ·), ``reset_seed`` (scalar) and
-    ``policy_params`` (P,).
+    ``policy_params`` (P,) (a scalar counts as P = 1). An optional key must be in every episode
+    or in none. ``policy_param_names`` names the P policy parameters.
+
+    Raises:
+        DatasetError: a missing or unknown key, a key in only some episodes, or an episode
+            without exactly T+1 observations for its T actions.
     """
-    if not episodes:
-        raise ValueError("no episodes given")
+    if len(episodes) == 0:
+        raise DatasetError(f"{what}: no episodes given", fix="pass at least one episode dict")
+    known = set(EPISODE_REQUIRED_KEYS + EPISODE_STEP_KEYS + EPISODE_SCALAR_KEYS)
+    present: dict[str, list[int]] = {}
     for i, ep in enumerate(episodes):
+        if not hasattr(ep, "keys"):
+            raise DatasetError(f"{what}: episode {i} is a {type(ep).__name__}, not a dict")
+        for key in EPISODE_REQUIRED_KEYS:
+            if key not in ep or ep[key] is None:
+                raise DatasetError(
+                    f"{what}: episode {i} has no {key!r}",
+                    fix="every episode dict needs 'observations' (T+1, d), 'actions' (T, a) "
+                    "and 'success' (T+1,) (the oracle success flag of each observation)",
+                )
+        unknown = sorted(set(ep) - known)
+        if unknown:
+            raise DatasetError(
+                f"{what}: episode {i} has unknown keys {unknown}",
+                fix=f"use only {sorted(known)}",
+            )
+        for key in ep:
+            if ep[key] is not None:
+                present.setdefault(key, []).append(i)
         t = len(ep["actions"])
-        if len(ep["observations"]) != t + 1:
-            raise ValueError(
-                f"episode {i}: {len(ep['observations'])} observations for {t} actions; "
-                "each episode needs T+1 observations (including the final one) and T actions"
+        for key in ("observations", "success", *EPISODE_STEP_KEYS):
+            if key in ep and ep[key] is not None and len(ep[key]) != t + 1:
+                raise DatasetError(
+                    f"{what}: episode {i} has {len(ep[key])} {key} rows for {t} actions; "
+                    "each episode needs T+1 observations (including the final one) and T actions",
+                    fix="append the final observation (and its success flag, image, qpos, ...)",
+                )
+    n = len(episodes)
+    for key, having in present.items():
+        if len(having) != n:
+            missing = sorted(set(range(n)) - set(having))
+            raise DatasetError(
+                f"{what}: {key!r} is in episodes {_few(having)} but missing from episodes "
+                f"{_few(missing)}; an optional key must be in every episode or in none",
+                fix=f"add {key!r} to every episode, or drop it from all of them",
             )
 
     def cat(key: str, dtype: Any) -> np.ndarray | None:
-        if key not in episodes[0]:
+        if key not in present:
             return None
         return np.concatenate([np.asarray(ep[key], dtype=dtype) for ep in episodes])
 
     def stack(key: str, dtype: Any) -> np.ndarray | None:
-        if key not in episodes[0]:
+        if key not in present:
             return None
-        return np.asarray([ep[key] for ep in episodes], dtype=dtype)
+        try:
+            return np.asarray([ep[key] for ep in episodes], dtype=dtype)
+        except ValueError:
+            raise DatasetError(
+                f"{what}: {key!r} has different sizes in different episodes",
+                fix=f"give every episode the same number of {key}",
+            ) from None
 
-    return Split(
-        observations=cat("observations", np.float32),
-        actions=cat("actions", np.float32),
-        success=cat("success", bool),
-        lengths=np.array([len(ep["actions"]) for ep in episodes], dtype=np.int64),
-        images=cat("images", np.uint8),
-        qpos=cat("qpos", np.float64),
-        qvel=cat("qvel", np.float64),
-        reset_seeds=stack("reset_seed", np.int64),
-        policy_params=stack("policy_params", np.float64),
-    )
+    policy_params = stack("policy_params", np.float64)
+    if policy_params is not None and policy_params.ndim == 1:
+        policy_params = policy_params[:, None]  # one scalar parameter per episode
+    try:
+        split = Split(
+            observations=cat("observations", np.float32),
+            actions=cat("actions", np.float32),
+            success=cat("success", bool),
+            lengths=np.array([len(ep["actions"]) for ep in episodes], dtype=np.int64),
+            images=cat("images", np.uint8),
+            qpos=cat("qpos", np.float64),
+            qvel=cat("qvel", np.float64),
+            reset_seeds=stack("reset_seed", np.int64),
+            policy_params=policy_params,
+            policy_param_names=tuple(policy_param_names or ()),
+        )
+    except ValueError as err:  # arrays of different widths across episodes
+        raise DatasetError(
+            f"{what}: episodes do not concatenate ({err})",
+            fix="give every episode the same observation, action, image and qpos/qvel widths",
+        ) from None
+    return split
+
+
+def _few(indices: Sequence[int]) -> str:
+    items = list(indices)
+    text = ", ".join(str(i) for i in items[:5])
+    return text + (f", ... ({len(items)} in all)" if len(items) > 5 else "")
 
 
 def merge_splits(splits: Sequence[Split]) -> Split:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
 import hashlib
 import importlib.metadata
 import json
@@ -32,6 +33,7 @@ import mmap
 import os
 import platform
 import shutil
+import stat
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -100,6 +102,7 @@ _SPLIT_FIELDS: dict[str, tuple[np.dtype, str, int, bool]] = {
 _OPTIONAL_SPLIT_FIELDS = ("images", "qpos", "qvel", "reset_seeds", "policy_params")
 _PER_EPISODE_OPTIONAL = ("reset_seeds", "policy_params")
 
+#: Minimum width of ``source_split`` (fixed-width ASCII); longer labels widen the field.
 _SOURCE_SPLIT_DTYPE = np.dtype("S8")
 _SUCCESS_FIELDS: dict[str, tuple[np.dtype, int, bool]] = {
     "observations": (np.dtype(np.float32), 2, True),
@@ -109,6 +112,8 @@ _SUCCESS_FIELDS: dict[str, tuple[np.dtype, int, bool]] = {
     "source_step": (np.dtype(np.int64), 1, True),
 }
 _FINITE_FIELDS = ("observations", "actions", "qpos", "qvel")
+_SUCCESS_FINITE_FIELDS = ("observations",)
+ACTION_BOUND = 1.0  # actions are stored normalised to [-ACTION_BOUND, ACTION_BOUND]
 
 _REBUILD = "rebuild it (`laeo-data build NAME --force` for a named dataset) or re-download it"
 
@@ -144,7 +149,15 @@ def _strict_json(obj: Any, *, canonical: bool = False) -> str:
             )
         return json.dumps(obj, default=_json_default, allow_nan=False, indent=1)
     except ValueError as err:  # NaN/inf
-        raise ValueError(f"metadata must be strict JSON (no NaN or infinity): {err}") from None
+        raise DatasetError(
+            f"metadata must be strict JSON (no NaN or infinity): {err}",
+            fix="replace NaN/inf metadata values with null or a number",
+        ) from None
+    except TypeError as err:
+        raise DatasetError(
+            f"metadata is not JSON serialisable: {err}",
+            fix="use only dicts, lists, strings, numbers, booleans and null in metadata",
+        ) from None
 
 
 def _reject_constant(name: str) -> Any:
@@ -237,7 +250,11 @@ def _package_versions() -> dict[str, str]:
     return out
 
 
-def _as_split(data: Split | Sequence[dict[str, Any]] | None, what: str) -> list[Split]:
+def _as_split(
+    data: Split | Sequence[dict[str, Any]] | None,
+    what: str,
+    policy_param_names: Sequence[str] | None = None,
+) -> list[Split]:
     """Normalise writer input into a list of Split shards (possibly empty)."""
     if data is None:
         return []
@@ -249,8 +266,12 @@ def _as_split(data: Split | Sequence[dict[str, Any]] | None, what: str) -> list[
     if all(isinstance(x, Split) for x in items):
         return items
     if all(isinstance(x, Mapping) for x in items):
-        return [concat_episodes(items)]
-    raise TypeError(f"{what}: expected a Split, a list of Splits or a list of episode dicts")
+        return [concat_episodes(items, policy_param_names=policy_param_names, what=what)]
+    raise DatasetError(
+        f"{what}: expected a Split, a list of Splits or a list of episode dicts, got "
+        f"{type(data).__name__}",
+        fix="see laeo_data.dataset.concat_episodes for the episode dict layout",
+    )
 
 
 class DatasetWriter:
@@ -277,9 +298,13 @@ class DatasetWriter:
         compression_level: int | None = 4,
         overwrite: bool = True,
     ) -> None:
+        self._file: h5py.File | None = None
         self.path = Path(path).expanduser().absolute()
         self.metadata = dict(metadata or {})
-        _strict_json(self.metadata)  # fail early on NaN / unserialisable values
+        try:  # fail early on NaN / unserialisable values
+            _strict_json(self.metadata)
+        except DatasetError as err:
+            raise DatasetError(err.problem, path=self.path, fix=err.fix) from None
         if compression not in ("gzip", "lzf", None):
             raise ValueError(f"compression must be 'gzip', 'lzf' or None, not {compression!r}")
         self.compression = compression
@@ -287,12 +312,21 @@ class DatasetWriter:
         self.overwrite = overwrite
         if not overwrite and self.path.exists():
             raise FileExistsError(f"{self.path} exists (pass overwrite=True to replace it)")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        paths.clean_stale_temps(self.path.parent)
         self.tmp_path = paths.temp_path_for(self.path)
-        self._file: h5py.File | None = h5py.File(
-            self.tmp_path, "w", rdcc_nbytes=_CHUNK_CACHE_BYTES, rdcc_nslots=10007
-        )
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            paths.clean_stale_temps(self.path.parent)
+            self._file = h5py.File(
+                self.tmp_path, "w", rdcc_nbytes=_CHUNK_CACHE_BYTES, rdcc_nslots=10007
+            )
+        except OSError as err:  # unwritable directory, a file where a directory should be, ...
+            raise DatasetError(
+                f"cannot write a dataset into {self.path.parent} "
+                f"({getattr(err, 'strerror', None) or err})",
+                path=self.path,
+                fix="choose a writable directory (check its permissions, free space and "
+                "$LAEO_DATA_DIR)",
+            ) from None
         self._hashers: dict[str, Any] = {}
         self._rows = {s: {"obs": 0, "act": 0, "episode": 0} for s in SPLITS}
         self._fields: dict[str, set[str]] = {s: set() for s in SPLITS}
@@ -361,11 +395,24 @@ class DatasetWriter:
             ds[n:] = array
         _update_hash(self._hashers[name], array)
 
-    def append(self, split: str, data: Split | Sequence[dict[str, Any]]) -> None:
-        """Append episodes (a Split, a list of Splits or a list of episode dicts) to a split."""
+    def append(
+        self,
+        split: str,
+        data: Split | Sequence[dict[str, Any]],
+        *,
+        policy_param_names: Sequence[str] | None = None,
+    ) -> None:
+        """Append episodes (a Split, a list of Splits or a list of episode dicts) to a split.
+
+        ``policy_param_names`` names the columns of the episode dicts' ``policy_params``.
+        """
         if split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
-        for shard in _as_split(data, split):
+            raise DatasetError(f"split must be one of {SPLITS}, not {split!r}", path=self.path)
+        try:
+            shards = _as_split(data, split, policy_param_names)
+        except DatasetError as err:
+            raise DatasetError(err.problem, path=self.path, fix=err.fix) from None
+        for shard in shards:
             self._append_split(split, shard)
 
     def _append_split(self, split: str, s: Split) -> None:
@@ -464,12 +511,30 @@ class DatasetWriter:
                 **self._filters(images.dtype),
             )
         if examples.source_split is not None:
-            split_names = provenance(examples.source_split, "", _SOURCE_SPLIT_DTYPE)
+            labels = np.asarray(examples.source_split)
+            if labels.shape != (n,):
+                raise DatasetError(
+                    f"success example source_split has shape {labels.shape}, expected ({n},)",
+                    path=self.path,
+                )
+            labels = labels.astype(str)
         elif examples.source_episode is None:
-            split_names = np.full(n, "scripted", dtype=_SOURCE_SPLIT_DTYPE)
+            # No provenance at all: say so, rather than claim a scripted expert made them.
+            labels = np.full(n, "unknown")
         else:  # -1 marks scripted rollouts; other rows came from the data, split not recorded
             episode = provenance(examples.source_episode, -1, np.int64)
-            split_names = np.where(episode < 0, "scripted", "unknown").astype(_SOURCE_SPLIT_DTYPE)
+            labels = np.where(episode < 0, "scripted", "unknown")
+        try:
+            # Fixed-width ASCII, at least 8 bytes (so the built datasets keep their hash) and
+            # wide enough for the longest label: labels are never cut.
+            width = max(_SOURCE_SPLIT_DTYPE.itemsize, *(len(x) for x in labels.tolist()))
+            split_names = labels.astype(f"S{width}")
+        except UnicodeEncodeError:
+            raise DatasetError(
+                "success example source_split labels must be ASCII text",
+                path=self.path,
+                fix="use labels like 'train', 'val', 'scripted' or your own ASCII name",
+            ) from None
         g.create_dataset("source_split", data=split_names)
         g.create_dataset("source_episode", data=provenance(examples.source_episode, -1, np.int64))
         g.create_dataset("source_step", data=provenance(examples.source_step, -1, np.int64))
@@ -536,7 +601,17 @@ class DatasetWriter:
         try:
             f = self._file
             if not self._appended["train"] or self._rows["train"]["episode"] == 0:
-                raise DatasetError("the train split has no episodes", path=self.path)
+                raise DatasetError(
+                    "the train split has no episodes",
+                    path=self.path,
+                    fix="give train= at least one episode",
+                )
+            if self._rows["train"]["act"] == 0:
+                raise DatasetError(
+                    "the train split has no transitions (every episode has 0 actions)",
+                    path=self.path,
+                    fix="give train= episodes with at least one action each",
+                )
             if not self._examples_written:
                 raise DatasetError(
                     "no success examples were set (set_success_examples)", path=self.path
@@ -600,6 +675,7 @@ def write_dataset(
     success_examples: SuccessExamples,
     metadata: Mapping[str, Any] | None = None,
     success_judged_by: str | None = None,
+    policy_param_names: Sequence[str] | None = None,
     compression: str | None = "gzip",
     compression_level: int | None = 4,
     overwrite: bool = True,
@@ -618,6 +694,8 @@ def write_dataset(
             ``success_rate`` (default: measured), ``success_examples_judged_by``. Counts, shapes,
             package versions, creation time and ``content_sha256`` are added.
         success_judged_by: how success of the examples was judged (stored on the group).
+        policy_param_names: names of the ``policy_params`` columns of episode dicts (Splits
+            carry their own ``policy_param_names``).
         compression: ``"gzip"`` (default, level ``compression_level``), ``"lzf"`` or ``None``.
         overwrite: replace an existing file (atomically) or raise ``FileExistsError``.
     """
@@ -629,9 +707,9 @@ def write_dataset(
         overwrite=overwrite,
     )
     try:
-        writer.append("train", train)
+        writer.append("train", train, policy_param_names=policy_param_names)
         if val is not None:
-            writer.append("val", val)
+            writer.append("val", val, policy_param_names=policy_param_names)
         writer.set_success_examples(success_examples, judged_by=success_judged_by)
     except BaseException:
         writer.abort()
@@ -659,6 +737,54 @@ def _check_finite(array: Any, what: str, path: Any) -> None:
                 path=path,
                 fix="the data are corrupt or a collection diverged; " + _REBUILD,
             )
+
+
+def _check_actions(array: Any, what: str, path: Any, *, fix: str | None = None) -> None:
+    """Actions are normalised to [-1, 1] (the format's contract; the LAEO envs' action space)."""
+    if isinstance(array, np.ndarray) and array.size:
+        outside = np.abs(array) > ACTION_BOUND
+        if outside.any():
+            row = int(np.argwhere(outside)[0][0])
+            raise DatasetError(
+                f"{what} has {int(outside.sum())} values outside [-1, 1] (first at row {row}, "
+                f"max |a| = {float(np.abs(array).max()):.4g})",
+                path=path,
+                fix=fix
+                or "scale the actions to [-1, 1] (divide by the action bound) and write the "
+                "file again",
+            )
+
+
+def _policy_param_names(ds: h5py.Dataset, path: Any) -> tuple[str, ...]:
+    raw = ds.attrs.get("names", "[]")
+    if isinstance(raw, bytes):
+        raw = raw.decode(errors="replace")
+    try:
+        names = json.loads(str(raw))
+    except ValueError:
+        names = None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise DatasetError(
+            f"{ds.name} attrs['names'] is not a JSON list of strings ({str(raw)[:60]!r})",
+            path=path,
+            fix=_REBUILD,
+        )
+    if names and len(names) != ds.shape[1]:
+        raise DatasetError(
+            f"{ds.name} has {ds.shape[1]} columns but attrs['names'] lists {len(names)} names",
+            path=path,
+            fix=_REBUILD,
+        )
+    return tuple(names)
+
+
+def _source_split(ds: h5py.Dataset, path: Any) -> np.ndarray:
+    try:
+        return ds[()].astype(str)
+    except UnicodeDecodeError:
+        raise DatasetError(
+            f"{ds.name} holds bytes that are not ASCII text", path=path, fix=_REBUILD
+        ) from None
 
 
 def _check_split_in_memory(s: Split, what: str, path: Any) -> None:
@@ -689,6 +815,17 @@ def _check_split_in_memory(s: Split, what: str, path: Any) -> None:
             )
     for name in _FINITE_FIELDS:
         _check_finite(getattr(s, name), f"{what} {name}", path)
+    _check_actions(np.asarray(s.actions), f"{what} actions", path)
+    if s.policy_params is not None:
+        _check_finite(np.asarray(s.policy_params, dtype=np.float64), f"{what} policy_params", path)
+        names = tuple(s.policy_param_names)
+        if names and len(names) != s.policy_params.shape[1]:
+            raise DatasetError(
+                f"{what}: policy_params has {s.policy_params.shape[1]} columns but "
+                f"policy_param_names lists {len(names)} names {list(names)}",
+                path=path,
+                fix="give one name per policy parameter",
+            )
 
 
 def _missing(path: Any, what: str) -> DatasetError:
@@ -755,6 +892,13 @@ def _check_structure(f: h5py.File, meta: Mapping[str, Any], path: Any) -> dict[s
                 key = f"{split}:{name}"
                 dims[key] = tuple(g[name].shape[1:])
         info[split] = rows
+    if info["train"]["episode"] == 0 or info["train"]["act"] == 0:
+        raise DatasetError(
+            "the train split has no transitions (every dataset needs at least one train "
+            "episode with at least one action; the writer never writes such a file)",
+            path=path,
+            fix="write the file again with train episodes; " + _REBUILD,
+        )
     for name in ("observations", "actions", "images", "qpos", "qvel", "policy_params"):
         a, b = dims.get(f"train:{name}"), dims.get(f"val:{name}")
         if (a is None) != (b is None) or (a is not None and a != b):
@@ -771,7 +915,8 @@ def _check_structure(f: h5py.File, meta: Mapping[str, Any], path: Any) -> dict[s
             if required:
                 raise _missing(path, f"field /{SUCCESS_GROUP}/{name}")
             continue
-        if g[name].ndim != ndim or g[name].dtype != dtype:
+        ok_dtype = g[name].dtype.kind == "S" if name == "source_split" else g[name].dtype == dtype
+        if g[name].ndim != ndim or not ok_dtype:
             raise DatasetError(
                 f"/{SUCCESS_GROUP}/{name} has shape {g[name].shape} dtype "
                 f"{g[name].dtype}, expected {ndim}-D {dtype}",
@@ -821,25 +966,93 @@ def _check_structure(f: h5py.File, meta: Mapping[str, Any], path: Any) -> dict[s
     return info
 
 
-def _open(path: Path) -> h5py.File:
-    """Open read-only, turning h5py's low-level errors into one clear DatasetError."""
-    if not path.exists():
-        raise DatasetError(
+def _path_problem(path: Path) -> DatasetError | None:
+    """Why ``path`` cannot be opened as a file, judged from ``stat`` alone (``None``: it can)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        if os.path.islink(path):
+            return DatasetError(
+                f"dangling symbolic link (it points to {os.readlink(path)!r}, which does not "
+                "exist)",
+                path=path,
+                fix="point the link at the dataset file, or pass the file's own path",
+            )
+        return DatasetError(
             "no such file", path=path, fix="check the path, or load a dataset by name"
         )
-    if path.is_dir():
-        raise DatasetError("is a directory, not a dataset file", path=path)
+    except NotADirectoryError:
+        return DatasetError(
+            "a parent of this path is a regular file, not a directory",
+            path=path,
+            fix="check the path (and $LAEO_DATA_DIR)",
+        )
+    except PermissionError:
+        return DatasetError(
+            "permission denied: a directory on the path cannot be searched",
+            path=path,
+            fix="check the directories' permissions, or run as a user who can read them",
+        )
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return DatasetError(
+                "symbolic link loop (the link resolves to itself)",
+                path=path,
+                fix="repoint the link at the dataset file, or pass the file's own path",
+            )
+        return DatasetError(f"cannot access the file ({err.strerror})", path=path)
+    if stat.S_ISDIR(st.st_mode):
+        return DatasetError(
+            "is a directory, not a dataset file", path=path, fix="pass the path of a .h5 file"
+        )
+    if not os.access(path, os.R_OK):
+        return _permission_error(path)
+    return None
+
+
+def _permission_error(path: Path) -> DatasetError:
+    return DatasetError(
+        "permission denied: this user cannot read the file",
+        path=path,
+        fix="give read permission (`chmod u+r FILE`) or run as a user who can read it; "
+        "the file itself may be fine, do not delete it",
+    )
+
+
+def _open(path: Path) -> h5py.File:
+    """Open read-only, turning h5py's low-level errors into one clear DatasetError."""
+    problem = _path_problem(path)
+    if problem is not None:
+        raise problem
     try:
         return h5py.File(path, "r", rdcc_nbytes=_READ_CACHE_BYTES, rdcc_nslots=1009)
+    except PermissionError:
+        raise _permission_error(path) from None
     except OSError as err:
-        size = path.stat().st_size
-        with open(path, "rb") as handle:
-            head = handle.read(8)
+        text = str(err)
+        if "unable to lock file" in text or err.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+            # HDF5 locks a file while a writer has it open; the file itself may be fine.
+            raise DatasetError(
+                f"the file is locked: another process has it open for writing (h5py: {err})",
+                path=path,
+                fix="wait for that writer to finish (or close it) and try again; if no process "
+                "is writing it, set HDF5_USE_FILE_LOCKING=FALSE. Do not delete or rebuild it",
+            ) from None
+        try:
+            size = path.stat().st_size
+            with open(path, "rb") as handle:
+                head = handle.read(8)
+        except PermissionError:
+            raise _permission_error(path) from None
+        except OSError as second:
+            raise DatasetError(
+                f"cannot read the file ({second.strerror or second}; h5py: {err})", path=path
+            ) from None
         if head == b"\x89HDF\r\n\x1a\n":
-            problem = f"truncated or corrupt HDF5 file ({size} bytes; h5py: {err})"
+            problem_text = f"truncated or corrupt HDF5 file ({size} bytes; h5py: {err})"
         else:
-            problem = f"not an HDF5 file ({size} bytes, starts with {head!r})"
-        raise DatasetError(problem, path=path, fix=_REBUILD) from None
+            problem_text = f"not an HDF5 file ({size} bytes, starts with {head!r})"
+        raise DatasetError(problem_text, path=path, fix=_REBUILD) from None
 
 
 def _read_metadata(f: h5py.File, path: Path) -> dict[str, Any]:
@@ -895,7 +1108,7 @@ class LazyArray:
     def __init__(self, path: str | os.PathLike[str], name: str) -> None:
         self.path = str(path)
         self.name = name
-        with h5py.File(self.path, "r") as f:
+        with _reading(Path(self.path), f"/{name}"), h5py.File(self.path, "r") as f:
             ds = f[name]
             self.shape: tuple[int, ...] = tuple(ds.shape)
             self.dtype = np.dtype(ds.dtype)
@@ -933,10 +1146,17 @@ class LazyArray:
         return state
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
-        out = self._ds()[()]
+        with _reading(Path(self.path), f"/{self.name}"):
+            out = self._ds()[()]
         return out if dtype is None else out.astype(dtype)
 
     def __getitem__(self, key: Any) -> np.ndarray:
+        # Every read of array data goes through the same wrapper as eager loads: a corrupt
+        # chunk found later, during training, is still one DatasetError naming the file.
+        with _reading(Path(self.path), f"/{self.name}"):
+            return self._getitem(key)
+
+    def _getitem(self, key: Any) -> np.ndarray:
         if isinstance(key, tuple):
             if not key:
                 return np.asarray(self)
@@ -1020,7 +1240,11 @@ def _build_npy_cache(path: Path, dataset: str, target: Path) -> None:
             out = np.lib.format.open_memmap(tmp, mode="w+", dtype=ds.dtype, shape=ds.shape)
             for lo, hi in _blocks(ds):
                 if hi > lo:
-                    ds.read_direct(out, np.s_[lo:hi], np.s_[lo:hi])
+                    # Read errors are the dataset's fault (DatasetError, not OSError), so they
+                    # are not mistaken for "cannot write the cache" by the caller.
+                    with _reading(path, f"/{dataset}"):
+                        block = ds[lo:hi]
+                    out[lo:hi] = block
             out.flush()
             del out
         with open(tmp, "rb+") as handle:
@@ -1119,6 +1343,7 @@ def load_dataset_file(
             }
             for name in ("observations", "actions"):
                 _check_finite(arrays[name], f"/{split}/{name}", path)
+            _check_actions(arrays["actions"], f"/{split}/actions", path, fix=_REBUILD)
             optional: dict[str, Any] = {}
             for name in _OPTIONAL_SPLIT_FIELDS:
                 if name not in g or (name in ("qpos", "qvel") and not sim_state):
@@ -1130,7 +1355,7 @@ def load_dataset_file(
                     _check_finite(optional[name], f"/{split}/{name}", path)
             names: tuple[str, ...] = ()
             if "policy_params" in g:
-                names = tuple(json.loads(g["policy_params"].attrs.get("names", "[]")))
+                names = _policy_param_names(g["policy_params"], path)
             splits[split] = Split(
                 observations=arrays["observations"],
                 actions=arrays["actions"],
@@ -1147,7 +1372,7 @@ def load_dataset_file(
             images=g["images"][()] if "images" in g else None,
             source_episode=g["source_episode"][()],
             source_step=g["source_step"][()],
-            source_split=g["source_split"][()].astype(str),
+            source_split=_source_split(g["source_split"], path),
         )
         judged = g.attrs.get("judged_by", "")
         meta.setdefault("success_examples_judged_by", str(judged))
@@ -1292,13 +1517,20 @@ def load(
 
 
 @contextlib.contextmanager
-def _reading(path: Path) -> Iterator[None]:
-    """Turn HDF5 read errors (a corrupt compressed chunk, a short file) into a DatasetError."""
+def _reading(path: Path, what: str | None = None) -> Iterator[None]:
+    """Turn HDF5 read errors (a corrupt compressed chunk, a short file) into a DatasetError.
+
+    Every read of array data (eager loads, ``LazyArray`` reads, cache building, verify) runs
+    inside this wrapper, so a damaged file gives the same error whenever it is found.
+    """
     try:
         yield
+    except PermissionError:
+        raise _permission_error(path) from None
     except OSError as err:
+        where = f" {what}" if what else ""
         raise DatasetError(
-            f"cannot read data, the file is corrupt ({err})", path=path, fix=_REBUILD
+            f"cannot read{where}: the file is corrupt ({err})", path=path, fix=_REBUILD
         ) from None
 
 
@@ -1328,7 +1560,18 @@ def verify_file(path: str | os.PathLike[str]) -> dict[str, Any]:
             for name in _FINITE_FIELDS:
                 if name in g:
                     for lo, hi in _blocks(g[name]):
-                        _check_finite(g[name][lo:hi], f"/{split}/{name}", path)
+                        block = g[name][lo:hi]
+                        _check_finite(block, f"/{split}/{name}", path)
+                        if name == "actions":
+                            _check_actions(block, f"/{split}/actions", path, fix=_REBUILD)
+            if "policy_params" in g:
+                _policy_param_names(g["policy_params"], path)
+        # The same checks load makes on the success examples (verify checks all load checks).
+        g = f[SUCCESS_GROUP]
+        for name in _SUCCESS_FINITE_FIELDS:
+            for lo, hi in _blocks(g[name]):
+                _check_finite(g[name][lo:hi], f"/{SUCCESS_GROUP}/{name}", path)
+        _source_split(g["source_split"], path)
         recorded = meta.get("content_sha256")
         if not recorded:
             raise DatasetError("no content_sha256 recorded", path=path, fix=_REBUILD)

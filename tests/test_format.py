@@ -195,7 +195,8 @@ def test_val_none_and_episode_dicts(tmp_path):
     assert_split_equal(ds.train, train)
     assert ds.val.num_episodes == 0 and ds.val.observations.shape == (0, 5)
     assert ds.env_id is None and ds.metadata["dataset_name"] == "mine"
-    assert list(ds.success_examples.source_split) == ["scripted"] * 3
+    # no provenance given: recorded as unknown, never claimed to be a scripted expert's
+    assert list(ds.success_examples.source_split) == ["unknown"] * 3
     assert (ds.success_examples.source_episode == -1).all()
 
 
