@@ -1,11 +1,46 @@
-"""``laeo-data``: list, build, inspect and verify named datasets; convert to and from Minari."""
+"""``laeo-data``: list, build, inspect and verify named datasets; convert to and from Minari.
+
+Errors are one line on stderr (what is wrong, the file or argument, the fix): exit status 1 for
+runtime errors (a bad file, a failed build), 2 for usage errors (bad arguments, unknown names).
+``--debug`` shows the traceback as well.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import traceback
 from collections.abc import Sequence
+from typing import Any
+
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad command-line argument, found before any work starts (exit status 2)."""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _recipe_episodes(recipes: Any, recipe: Any) -> int | None:
+    """Episodes a recipe collects; ``episodes: 0`` of a render recipe means all of its source."""
+    if recipe.episodes:
+        return int(recipe.episodes)
+    if recipe.kind == "render" and recipe.render_from:
+        src = recipe.render_from
+        source = recipes.parse_recipe(src) if isinstance(src, dict) else recipes.get_recipe(src)
+        return int(source.episodes) or None
+    return None
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -18,9 +53,10 @@ def _cmd_list(args: argparse.Namespace) -> int:
         built = (root / recipe.file_name).exists()
         band = recipe.success_band
         band_text = f"{band[0]:.0%}-{band[1]:.0%}" if band else "-"
+        episodes = _recipe_episodes(recipes, recipe)
         print(
             f"  {'built' if built else '     '}  {name:<36} v{recipe.version}  "
-            f"{recipe.env_id:<32} {recipe.episodes or '':>6} ep  band {band_text}"
+            f"{recipe.env_id:<32} {episodes or '?':>6} ep  band {band_text}"
         )
     return 0
 
@@ -28,6 +64,13 @@ def _cmd_list(args: argparse.Namespace) -> int:
 def _cmd_build(args: argparse.Namespace) -> int:
     from laeo_data import recipes
 
+    known = set(recipes.known_names())
+    unknown = [name for name in args.names if name not in known]
+    if unknown:  # before building any of them
+        raise UsageError(
+            f"no dataset recipe named {', '.join(map(repr, unknown))}; known: "
+            f"{', '.join(sorted(known))} (see `laeo-data list`)"
+        )
     for name in args.names:
         path = recipes.build(
             name,
@@ -64,15 +107,20 @@ def _cmd_export_minari(args: argparse.Namespace) -> int:
     import laeo_data
     from laeo_data import minari_io
 
+    minari_io.require_minari()  # before loading anything
+    if args.dataset_id is not None:
+        minari_io.check_dataset_id(args.dataset_id)
     dataset = laeo_data.load(args.name, build=False)
-    minari_io.export_minari(dataset, args.dataset_id)
-    print(f"exported {args.name} as Minari dataset {args.dataset_id}")
+    dataset_id = args.dataset_id or minari_io.minari_dataset_id(dataset.name or args.name)
+    minari_io.export_minari(dataset, dataset_id)
+    print(f"exported {args.name} as Minari dataset {dataset_id}")
     return 0
 
 
 def _cmd_import_minari(args: argparse.Namespace) -> int:
     from laeo_data import minari_io
 
+    minari_io.require_minari()
     dataset = minari_io.import_minari(args.dataset_id, path=args.output)
     print(
         f"imported {args.dataset_id}: {dataset.train.num_episodes} train episodes -> {args.output}"
@@ -81,16 +129,27 @@ def _cmd_import_minari(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="laeo-data", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="laeo-data", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    # --debug is accepted after the subcommand too (SUPPRESS: absent there keeps the top value)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sub.add_parser("list", help="list known datasets and whether they are built").set_defaults(
-        func=_cmd_list
-    )
+    def add(name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[common], **kwargs)
 
-    build = sub.add_parser("build", help="build named datasets from their recipes")
+    add("list", help="list known datasets and whether they are built").set_defaults(func=_cmd_list)
+
+    build = add("build", help="build named datasets from their recipes")
     build.add_argument("names", nargs="+")
-    build.add_argument("--workers", type=int, default=None, help="worker processes (all cores)")
+    build.add_argument(
+        "--workers", type=_positive_int, default=None, help="worker processes, >= 1 (all cores)"
+    )
     build.add_argument("--force", action="store_true", help="rebuild even if the file exists")
     build.add_argument(
         "--no-band-check", action="store_true", help="write even if success is outside the band"
@@ -108,36 +167,62 @@ def build_parser() -> argparse.ArgumentParser:
     )
     build.set_defaults(func=_cmd_build)
 
-    info = sub.add_parser("info", help="summary of a built dataset")
+    info = add("info", help="summary of a built dataset")
     info.add_argument("name")
     info.add_argument("--json", action="store_true", help="also print the full metadata")
     info.set_defaults(func=_cmd_info)
 
-    verify = sub.add_parser("verify", help="check structure and content checksum")
+    verify = add("verify", help="check structure and content checksum")
     verify.add_argument("names", nargs="+")
     verify.set_defaults(func=_cmd_verify)
 
-    export = sub.add_parser("export-minari", help="write a dataset as a Minari dataset")
+    export = add("export-minari", help="write a dataset as a Minari dataset")
     export.add_argument("name")
-    export.add_argument("dataset_id", help="Minari id, e.g. laeo/fetch_push_medium-v0")
+    export.add_argument(
+        "dataset_id",
+        nargs="?",
+        default=None,
+        help="Minari id (default laeo/NAME-v0, '.' in NAME written as 'p')",
+    )
     export.set_defaults(func=_cmd_export_minari)
 
-    imp = sub.add_parser("import-minari", help="convert a local Minari dataset to this format")
+    imp = add("import-minari", help="convert a local Minari dataset to this format")
     imp.add_argument("dataset_id")
     imp.add_argument("output", help="path of the .h5 file to write")
     imp.set_defaults(func=_cmd_import_minari)
     return parser
 
 
+def _one_line(err: BaseException) -> str:
+    message = err.args[0] if isinstance(err, KeyError) and err.args else err
+    return " ".join(str(message).split()) or type(err).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``laeo-data``."""
-    args = build_parser().parse_args(argv)
+    """Entry point of ``laeo-data``: 0 on success, 1 runtime error, 2 usage error."""
+    parser = build_parser()
+    args = parser.parse_args(argv)  # usage errors exit 2 here, before any work
+    from laeo_data.dataset import DatasetError
+
+    error: BaseException
     try:
         return args.func(args)
-    except (KeyError, ValueError, RuntimeError, FileNotFoundError) as err:
-        message = err.args[0] if isinstance(err, KeyError) and err.args else err
-        print(f"laeo-data {args.command}: error: {message}", file=sys.stderr)
-        return 2
+    except UsageError as err:
+        code, error = EXIT_USAGE, err
+    except DatasetError as err:
+        code, error = EXIT_RUNTIME, err
+    except ImportError as err:  # an optional extra (minari, ray) is not installed
+        code, error = EXIT_RUNTIME, err
+    # Recipes and builds report problems with these (a band check, a bad recipe file, a disk).
+    except (KeyError, ValueError, RuntimeError, OSError) as err:
+        code, error = EXIT_RUNTIME, err
+    except KeyboardInterrupt:
+        print(f"laeo-data {args.command}: interrupted", file=sys.stderr)
+        return 130
+    if args.debug:
+        traceback.print_exception(error)
+    print(f"laeo-data {args.command}: error: {_one_line(error)}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

@@ -176,6 +176,8 @@ class SuccessExamples:
     # Added with the HDF5 format: "train"/"val" for examples pooled from the data, "scripted" for
     # scripted-expert rollouts (then source_episode/step are -1), "unknown" if never recorded.
     source_split: np.ndarray | None = None
+    # How success was judged (stored as attrs["judged_by"] of the file's success-example group).
+    judged_by: str | None = None
 
     def __len__(self) -> int:
         return int(self.observations.shape[0])
@@ -199,6 +201,7 @@ class SuccessExamples:
             head(self.source_episode),
             head(self.source_step),
             head(self.source_split),
+            self.judged_by,
         )
 
 

@@ -69,6 +69,9 @@ HASH_EXCLUDED_KEYS = frozenset(
         "build_seconds",
         "build_host",
         "lazy_mode",
+        # Where a file was converted from (e.g. a Minari import): provenance, not content, so
+        # a round trip through another format keeps the content hash.
+        "imported_from",
     }
 )
 
@@ -472,6 +475,12 @@ class DatasetWriter:
             raise RuntimeError("writer already committed or aborted")
         if self._examples_written:
             raise RuntimeError("success examples were already set")
+        if not isinstance(examples, SuccessExamples):
+            raise DatasetError(
+                f"success_examples must be a SuccessExamples, got {type(examples).__name__}",
+                path=self.path,
+                fix="wrap the observations: laeo_data.SuccessExamples(observations=obs)",
+            )
         n = len(examples)
         if n < 1:
             raise DatasetError(
@@ -538,7 +547,12 @@ class DatasetWriter:
         g.create_dataset("source_split", data=split_names)
         g.create_dataset("source_episode", data=provenance(examples.source_episode, -1, np.int64))
         g.create_dataset("source_step", data=provenance(examples.source_step, -1, np.int64))
-        judged = judged_by or self.metadata.get("success_examples_judged_by") or ""
+        judged = (
+            judged_by
+            or getattr(examples, "judged_by", None)
+            or self.metadata.get("success_examples_judged_by")
+            or ""
+        )
         g.attrs["judged_by"] = str(judged)
         self._examples_written = True
 
@@ -1373,9 +1387,10 @@ def load_dataset_file(
             source_episode=g["source_episode"][()],
             source_step=g["source_step"][()],
             source_split=_source_split(g["source_split"], path),
+            judged_by=str(g.attrs.get("judged_by", "")),
         )
-        judged = g.attrs.get("judged_by", "")
-        meta.setdefault("success_examples_judged_by", str(judged))
+        # Only keys the file holds (plus lazy_mode, never hashed): metadata written back out
+        # (merge, a Minari round trip) then hashes the same.
         meta["lazy_mode"] = mode
     if min_success_examples is not None and info["success_examples"] < min_success_examples:
         raise DatasetError(

@@ -14,6 +14,19 @@ matching ``LAEO/...`` env with ``minari.DataCollector``:
 
 Images are stored losslessly (``jpeg_encoding=False``; Minari's default JPEG is lossy).
 
+Spaces: the export declares the env's own observation and action spaces (the env is built once
+from ``env_id``/``env_kwargs``), so Minari's env-recovery check passes; data of an env laeo does
+not know get spaces derived from the data (actions in [-1, 1]).
+
+Round trip: export then import gives a file with the same ``content_sha256``. The import
+records where it came from under the metadata key ``imported_from``, which the content hash
+leaves out (like ``created``).
+
+Dataset ids: :func:`minari_dataset_id` turns any laeo dataset name into a valid Minari id,
+``laeo/<name>-v0`` with every character Minari does not allow replaced (``.`` -> ``p``, so
+``fetch_push_image_0.1x`` -> ``laeo/fetch_push_image_0p1x-v0``); the original name stays in
+the ``laeo`` metadata, so import restores it.
+
 Importing also accepts Minari datasets that did not come from laeo: observations that are a Box
 are the state (or the image, if uint8 HxWxC); Dict observations are flattened (non-image leaves
 in sorted key order) unless ``observation_key`` picks one. Success comes from ``infos`` (
@@ -25,6 +38,7 @@ from __future__ import annotations
 import inspect
 import json
 import os
+import re
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -36,17 +50,55 @@ import numpy as np
 from laeo_data.dataset import Dataset, DatasetError, Split, SuccessExamples, concat_episodes
 
 SIDECAR = "laeo_success_examples.npz"
+#: Metadata key of an imported file that says where it came from (left out of the hash).
+PROVENANCE_KEY = "imported_from"
+#: Minari's id grammar, ``(namespace/)name(-vN)`` (``minari.dataset.minari_dataset``).
+_MINARI_ID_RE = re.compile(
+    r"^(?:(?P<namespace>[-_\w][-_\w/]*[-_\w]+)/)?(?P<dataset>[-_\w]+?)(?:-v(?P<version>\d+))?$"
+)
 
 
-def _require_minari() -> Any:
+def require_minari() -> Any:
+    """The ``minari`` module, or an ImportError that says how to install it."""
     try:
         import minari
-    except ImportError as err:  # pragma: no cover - minari is a test dependency
-        raise ImportError("Minari conversion needs minari: pip install 'laeo[minari]'") from err
+    except ImportError:
+        raise ImportError(
+            "Minari conversion needs the minari package, which is not installed. "
+            "Fix: pip install 'laeo[minari]'",
+            name="minari",
+        ) from None
     return minari
 
 
-def _spaces(dataset: Dataset) -> tuple[gym.Space, gym.Space]:
+_require_minari = require_minari  # the old private name
+
+
+def minari_dataset_id(name: str, *, namespace: str = "laeo", version: int = 0) -> str:
+    """A valid Minari id for a laeo dataset name: ``laeo/<name>-v0``.
+
+    Minari ids allow only letters, digits, ``_`` and ``-`` in a name; ``.`` becomes ``p``
+    (``0.1x`` -> ``0p1x``) and any other character ``_``.
+    """
+    safe = re.sub(r"[^-\w]", lambda m: "p" if m.group() == "." else "_", str(name)) or "dataset"
+    return f"{namespace}/{safe}-v{int(version)}"
+
+
+def check_dataset_id(dataset_id: str, name: str | None = None) -> None:
+    """Raise a :class:`DatasetError` naming a valid id if Minari would reject ``dataset_id``."""
+    match = _MINARI_ID_RE.fullmatch(dataset_id)
+    if match is None or match.group("version") is None:
+        base = dataset_id.rsplit("/", 1)[-1]
+        base = re.sub(r"-v\d+$", "", base)
+        raise DatasetError(
+            f"{dataset_id!r} is not a valid Minari dataset id (namespace/name-vN, where the "
+            "name has only letters, digits, '_' and '-')",
+            fix=f"use {minari_dataset_id(name or base)!r}",
+        )
+
+
+def _data_spaces(dataset: Dataset) -> tuple[gym.Space, gym.Space]:
+    """Spaces derived from the data alone (for data of an env laeo does not know)."""
     train = dataset.train
     act_dim = train.actions.shape[1]
     action_space = gym.spaces.Box(-1.0, 1.0, shape=(act_dim,), dtype=np.float32)
@@ -61,9 +113,71 @@ def _spaces(dataset: Dataset) -> tuple[gym.Space, gym.Space]:
     return obs_space, action_space
 
 
+def _data_shapes(dataset: Dataset) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    train = dataset.train
+    obs = train.images if train.images is not None else train.observations
+    return tuple(obs.shape[1:]), tuple(train.actions.shape[1:])
+
+
+def _spaces(
+    dataset: Dataset, env: str | gym.Env | gym.envs.registration.EnvSpec | None
+) -> tuple[gym.Space, gym.Space]:
+    """The env's own spaces (``env`` or the dataset's ``env_id``), else spaces from the data.
+
+    An explicitly given env whose spaces do not fit the data is an error; an ``env_id`` recorded
+    in the metadata that cannot be built (or does not fit) falls back to the data's spaces.
+    """
+    explicit = env is not None
+    if env is None:
+        if dataset.env_id is None or dataset.env_id not in gym.registry:
+            return _data_spaces(dataset)
+        env = dataset.env_id
+    try:
+        if isinstance(env, gym.Env):
+            obs_space, act_space = env.observation_space, env.action_space
+        else:
+            env_id = env.id if isinstance(env, gym.envs.registration.EnvSpec) else str(env)
+            kwargs = dataset.env_kwargs if env_id == dataset.env_id else {}
+            made = gym.make(env, **kwargs)
+            try:
+                obs_space, act_space = made.observation_space, made.action_space
+            finally:
+                made.close()
+    except Exception as err:  # any failure to build the env
+        if explicit:
+            raise DatasetError(
+                f"cannot build env {env!r} to read its spaces ({type(err).__name__}: {err})",
+                path=dataset.path,
+                fix="install what the env needs, or pass env=None to export without an env",
+            ) from None
+        warnings.warn(
+            f"laeo_data: cannot build {dataset.env_id!r} ({err}); the Minari export declares "
+            "spaces derived from the data",
+            stacklevel=3,
+        )
+        return _data_spaces(dataset)
+    obs_shape, act_shape = _data_shapes(dataset)
+    fits = (
+        isinstance(obs_space, gym.spaces.Box)
+        and isinstance(act_space, gym.spaces.Box)
+        and tuple(obs_space.shape) == obs_shape
+        and tuple(act_space.shape) == act_shape
+    )
+    if not fits:
+        if explicit:
+            raise DatasetError(
+                f"env {env!r} has spaces {obs_space} / {act_space}, the data observations "
+                f"{obs_shape} and actions {act_shape}",
+                path=dataset.path,
+                fix="pass the env the data came from, or env=None",
+            )
+        return _data_spaces(dataset)
+    return obs_space, act_space
+
+
 def export_minari(
     dataset: Dataset,
-    dataset_id: str,
+    dataset_id: str | None = None,
     *,
     env: str | gym.Env | gym.envs.registration.EnvSpec | None = None,
     include_val: bool = True,
@@ -76,20 +190,25 @@ def export_minari(
 
     Args:
         dataset: a loaded :class:`~laeo_data.dataset.Dataset`.
-        dataset_id: Minari id, ``namespace/name-v0`` style.
-        env: passed to Minari to record an env spec (``None``: record none and give explicit
-            spaces, which needs no simulator; pass ``dataset.env_id`` to record ours, which makes
-            Minari instantiate the env once).
+        dataset_id: Minari id, ``namespace/name-v0`` style; ``None``:
+            :func:`minari_dataset_id` of the dataset's name.
+        env: passed to Minari to record an env spec (``None``: record none). The declared
+            spaces are the env's own either way: those of ``env``, else of the dataset's
+            ``env_id`` when that env is registered and matches the data, else derived from
+            the data.
         include_val: also export the val episodes (marked ``laeo_split="val"``).
         minari_kwargs: more arguments for ``minari.create_dataset_from_buffers``.
 
     Returns:
         the ``minari.MinariDataset``.
     """
-    minari = _require_minari()
+    minari = require_minari()
     from minari.data_collector import EpisodeBuffer
 
-    obs_space, action_space = _spaces(dataset)
+    if dataset_id is None:
+        dataset_id = minari_dataset_id(dataset.name or "dataset")
+    check_dataset_id(dataset_id, dataset.name)
+    obs_space, action_space = _spaces(dataset, env)
     image = dataset.is_image
     buffers: list[Any] = []
     episode_meta: list[dict[str, Any]] = []
@@ -144,7 +263,9 @@ def export_minari(
             **kwargs,
         )
     out.storage.update_episode_metadata(episode_meta)
-    laeo_meta = {k: v for k, v in dataset.metadata.items() if k != "lazy_mode"}
+    laeo_meta = {
+        k: v for k, v in dataset.metadata.items() if k not in ("lazy_mode", PROVENANCE_KEY)
+    }
     laeo_meta["policy_param_names"] = list(dataset.train.policy_param_names)
     out.storage.update_metadata({"laeo": json.dumps(laeo_meta, allow_nan=False)})
     ex = dataset.success_examples
@@ -155,6 +276,8 @@ def export_minari(
             sidecar[key] = np.asarray(value)
     if "source_split" in sidecar:
         sidecar["source_split"] = sidecar["source_split"].astype(str)
+    if ex.judged_by is not None:
+        sidecar["judged_by"] = np.asarray(str(ex.judged_by))
     np.savez(Path(out.storage.data_path) / SIDECAR, **sidecar)
     return out
 
@@ -233,7 +356,7 @@ def import_minari(
         success_examples: use these instead of a sidecar or a pool.
         metadata: extra metadata (overrides what is derived).
     """
-    minari = _require_minari()
+    minari = require_minari()
     mds = minari.load_dataset(source) if isinstance(source, str) else source
     storage = mds.storage
     raw_meta = storage.metadata
@@ -272,7 +395,7 @@ def import_minari(
         raise DatasetError(f"Minari dataset {mds.spec.dataset_id!r} has no training episodes")
     names = tuple(laeo_meta.get("policy_param_names") or ())
     train = _concat(episodes["train"], names)
-    val = _concat(episodes["val"], names) if episodes["val"] else _empty_like(train)
+    val = _concat(episodes["val"], names) if episodes["val"] else None
 
     if success_examples is None:
         success_examples = _read_sidecar(Path(storage.data_path) / SIDECAR)
@@ -287,16 +410,23 @@ def import_minari(
             "env_kwargs": dict(spec.kwargs) if spec is not None else None,
             "success_examples_judged_by": (f"successful states pooled from the data (seed {seed})"),
         }
-    meta["source"] = {"minari_dataset_id": mds.spec.dataset_id}
+    # Provenance goes under a key the content hash leaves out: the round trip keeps the hash.
+    meta[PROVENANCE_KEY] = {"minari_dataset_id": mds.spec.dataset_id}
     meta.update(metadata or {})
     if path is not None:
         from laeo_data import format as fmt  # h5py stays inside format.py
 
+        # val=None writes the empty val split exactly as the original writer did.
         written = fmt.write_dataset(
             path, train=train, val=val, success_examples=success_examples, metadata=meta
         )
         return fmt.load_dataset_file(written)
-    return Dataset(train=train, val=val, success_examples=success_examples, metadata=meta)
+    return Dataset(
+        train=train,
+        val=val if val is not None else _empty_like(train),
+        success_examples=success_examples,
+        metadata=meta,
+    )
 
 
 def _concat(episodes: list[dict[str, Any]], names: tuple[str, ...]) -> Split:
@@ -327,9 +457,20 @@ def _empty_like(split: Split) -> Split:
 def _read_sidecar(path: Path) -> SuccessExamples | None:
     if not path.exists():
         return None
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as err:
+        raise DatasetError(
+            f"cannot read the laeo success-example sidecar ({err})",
+            path=path,
+            fix="export the dataset again (laeo-data export-minari)",
+        ) from None
+    if "observations" not in arrays:
+        raise DatasetError("the sidecar holds no 'observations'", path=path)
+    judged = arrays.get("judged_by")
     return SuccessExamples(
+        judged_by=None if judged is None else str(judged),
         observations=arrays["observations"].astype(np.float32),
         images=arrays.get("images"),
         source_episode=arrays.get("source_episode"),
@@ -358,4 +499,11 @@ def _pool_examples(train: Split, n: int, seed: int, mds: Any) -> SuccessExamples
     )
 
 
-__all__ = ["export_minari", "import_minari"]
+__all__ = [
+    "PROVENANCE_KEY",
+    "check_dataset_id",
+    "export_minari",
+    "import_minari",
+    "minari_dataset_id",
+    "require_minari",
+]

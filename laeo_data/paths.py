@@ -27,8 +27,26 @@ _NAME_RE = re.compile(r"^(?P<name>.+?)(?:-v(?P<version>\d+))?$")
 
 
 def data_dir() -> Path:
-    """The data root: ``$LAEO_DATA_DIR`` or ``~/.laeo/datasets`` (not created here)."""
-    return Path(os.environ.get(DATA_DIR_ENV) or DEFAULT_DATA_DIR).expanduser()
+    """The data root: ``$LAEO_DATA_DIR`` or ``~/.laeo/datasets`` (not created here).
+
+    Raises:
+        DatasetError: the root, or a directory above it, is an existing regular file (so it
+            could never be created or read).
+    """
+    root = Path(os.environ.get(DATA_DIR_ENV) or DEFAULT_DATA_DIR).expanduser()
+    for parent in (root, *root.parents):
+        if parent.exists() or parent.is_symlink():
+            if not parent.is_dir():
+                from laeo_data.dataset import DatasetError  # dataset.py imports nothing of ours
+
+                source = f"${DATA_DIR_ENV}" if os.environ.get(DATA_DIR_ENV) else "the default"
+                raise DatasetError(
+                    f"the data root {root} ({source}) cannot be a directory: {parent} is a "
+                    "file, not a directory",
+                    fix=f"set {DATA_DIR_ENV} to a directory (or a path that does not exist yet)",
+                )
+            break
+    return root
 
 
 def file_name(name: str, version: int) -> str:

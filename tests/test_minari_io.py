@@ -49,8 +49,10 @@ def test_minari_round_trip(tmp_path, minari_root, image):
     if image:
         np.testing.assert_array_equal(back.success_examples.images, ex.images)
     assert back.env_id == ours.env_id and back.metadata["recipe"] == ours.metadata["recipe"]
-    assert back.metadata["source"] == {"minari_dataset_id": "laeo/toy-v0"}
-    laeo_data.verify(back.path)
+    assert back.metadata["imported_from"] == {"minari_dataset_id": "laeo/toy-v0"}
+    # provenance is outside the hashed fields: the round trip keeps the content hash
+    assert back.metadata["content_sha256"] == ours.metadata["content_sha256"]
+    assert laeo_data.verify(back.path)["content_sha256"] == ours.metadata["content_sha256"]
 
 
 def test_import_foreign_minari_dataset(tmp_path, minari_root):
