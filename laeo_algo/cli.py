@@ -1,26 +1,110 @@
-"""``laeo`` command line: ``laeo quickstart``, ``laeo train DATASET``, ``laeo eval CHECKPOINT``."""
+"""``laeo`` command line: ``laeo quickstart``, ``laeo train DATASET``, ``laeo eval CHECKPOINT``.
+
+Errors are one line on stderr (what is wrong, the file or argument, the fix): exit status 1 for
+runtime errors (a bad dataset or checkpoint, a failed run), 2 for usage errors (bad arguments,
+an unwritable ``--out``, an unknown ``--env``), found before any training starts. ``--debug``
+shows the traceback as well.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import sys
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from laeo_algo.config import CONFIG_CLASSES, PRESETS
+from laeo_algo.errors import LaeoAlgoError
+
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad command-line argument, found before any work starts (exit status 2)."""
+
+
+def _int_at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    parse.__name__ = f"int>={low}"
+    return parse
+
+
+def _check_writable_dir(path: Path, what: str) -> None:
+    """Fail now, not after training, if ``path`` cannot hold our files; leaves nothing behind."""
+    created: list[Path] = []
+    try:
+        if path.exists() and not path.is_dir():
+            raise UsageError(f"{what} {path} is a file, not a directory; pass a directory path")
+        missing = [p for p in (path, *path.parents) if not p.exists()]
+        for p in reversed(missing):
+            p.mkdir()
+            created.append(p)
+        probe = path / f".laeo-write-test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except UsageError:
+        raise
+    except OSError as err:
+        raise UsageError(
+            f"{what} {path} is not writable ({err.strerror or err}); pass a directory you can "
+            "write to"
+        ) from None
+    finally:
+        for p in reversed(created):  # created only to test: training creates it again
+            with contextlib.suppress(OSError):
+                p.rmdir()
+
+
+def _check_writable_file(path: Path, what: str) -> None:
+    if path.is_dir():
+        raise UsageError(f"{what} {path} is a directory; pass a file path")
+    _check_writable_dir(path.parent if str(path.parent) else Path("."), f"the folder of {what}")
+
+
+def _check_env_id(env_id: str) -> None:
+    import gymnasium as gym
+
+    import laeo_data  # noqa: F401  registers the LAEO ids
+
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as err:
+        laeo_ids = sorted(i for i in gym.registry if i.startswith("LAEO/"))
+        raise UsageError(
+            f"--env {env_id!r} is not a registered gymnasium env ({err}); LAEO envs: "
+            f"{', '.join(laeo_ids)}"
+        ) from None
 
 
 def _train(args: argparse.Namespace) -> None:
     import laeo_algo
     import laeo_data  # lazily: only training needs the dataset layer
+    from laeo_algo.checkpoint import write_atomic
 
-    dataset = laeo_data.load(args.dataset)
-    overrides = {"actor_variant": args.actor_variant} if args.actor_variant else {}
-    cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
     stem = Path(str(args.dataset)).stem
     if args.method != "laeo":  # LAEO keeps its historical run name
         stem = f"{stem}-{args.method}"
     out = Path(args.out or f"runs/{stem}-{args.preset}-s{args.seed}")
+    _check_writable_dir(out, "--out")  # before loading or training anything
+    dataset = laeo_data.load(args.dataset)
+    if args.num_success_examples is not None:
+        dataset.select_success_examples(args.num_success_examples)  # too many: fail now
+    overrides = {"actor_variant": args.actor_variant} if args.actor_variant else {}
+    cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
     agent = laeo_algo.fit(
         dataset,
         cfg,
@@ -34,29 +118,47 @@ def _train(args: argparse.Namespace) -> None:
         checkpoint_every=args.checkpoint_every,
         progress=not args.no_progress,
     )
-    (out / "train_log.json").write_text(
-        json.dumps(
-            {
-                "metrics": agent.log.metrics,
-                "evals": agent.log.evals,
-                "steps_per_second": agent.log.steps_per_second,
-            },
-            indent=1,
-        )
-    )
+    log = {
+        "metrics": agent.log.metrics,
+        "evals": agent.log.evals,
+        "steps_per_second": agent.log.steps_per_second,
+    }
+    write_atomic(out / "train_log.json", json.dumps(log, indent=1).encode())
     print(f"trained {agent.step} steps; checkpoint in {out}")
 
 
 def _eval(args: argparse.Namespace) -> None:
     import laeo_algo
+    from laeo_algo.errors import RunError
     from laeo_algo.evaluate import make_env
 
+    if args.env is not None:
+        _check_env_id(args.env)
+    if args.json is not None:
+        _check_writable_file(Path(args.json), "--json")
     agent = laeo_algo.load_agent(args.checkpoint)
     env_id = args.env or agent.meta.get("env_id")
     if env_id is None:
-        raise SystemExit("the checkpoint records no env id; pass --env")
+        raise UsageError(
+            f"the checkpoint {args.checkpoint} records no env id (its dataset had none); "
+            "pass --env ENV_ID"
+        )
     kwargs = {} if args.env else dict(agent.meta.get("env_kwargs") or {})
-    env = make_env(env_id, **kwargs)
+    try:
+        env = make_env(env_id, **kwargs)
+    except Exception as err:  # gymnasium raises many kinds; all mean "cannot build it"
+        raise RunError(
+            f"cannot build the env {env_id!r} {kwargs or ''} ({type(err).__name__}: {err}); "
+            "install what it needs, or pass --env"
+        ) from None
+    obs_shape = getattr(env.observation_space, "shape", None)
+    want = tuple(agent.spec.obs_shape)
+    if obs_shape is not None and tuple(obs_shape) != want:
+        env.close()
+        raise RunError(
+            f"the env {env_id!r} observes shape {tuple(obs_shape)}, the checkpoint's agent was "
+            f"trained on {want}; pass the --env it was trained for"
+        )
     try:
         res = laeo_algo.evaluate(agent, env, args.episodes, args.seed)
     finally:
@@ -71,7 +173,9 @@ def _eval(args: argparse.Namespace) -> None:
         f"{env_id}: success_rate={res.success_rate:.3f} ± {res.stderr:.3f} over {res.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})"
     )
     if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=1))
+        from laeo_algo.checkpoint import write_atomic
+
+        write_atomic(Path(args.json), json.dumps(summary, indent=1).encode())
 
 
 def _quickstart(args: argparse.Namespace) -> None:
@@ -114,9 +218,18 @@ def _report(args: argparse.Namespace) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="laeo", description="Offline example-based control (LAEO).")
+    p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    # --debug is accepted after the subcommand too (SUPPRESS: absent there keeps the top value)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
     sub = p.add_subparsers(dest="command", required=True)
+    positive, non_negative = _int_at_least(1), _int_at_least(0)
     t = sub.add_parser(
-        "train", help="train LAEO on a dataset (name or .h5 path, via laeo_data.load)"
+        "train",
+        parents=[common],
+        help="train LAEO on a dataset (name or .h5 path, via laeo_data.load)",
     )
     t.add_argument("dataset")
     t.add_argument(
@@ -126,37 +239,42 @@ def build_parser() -> argparse.ArgumentParser:
         help="laeo (default) or a baseline: gcrl, bc, oril, purl, td3bc_oracle (oracle reward)",
     )
     t.add_argument("--preset", default="paper", choices=sorted(PRESETS))
-    t.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
+    t.add_argument(
+        "--steps", type=positive, default=None, help="gradient steps, >= 1 (default: the preset's)"
+    )
     t.add_argument("--out", default=None, help="run directory (checkpoint.msgpack, train_log.json)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--num-success-examples", type=int, default=None)
+    t.add_argument("--num-success-examples", type=positive, default=None)
     t.add_argument(
         "--actor-variant",
         choices=["jensen", "logsumexp"],
         default=None,
         help="LAEO's actor objective (laeo only)",
     )
-    t.add_argument("--eval-every", type=int, default=10_000)
-    t.add_argument("--eval-episodes", type=int, default=10)
-    t.add_argument("--checkpoint-every", type=int, default=10_000)
+    t.add_argument("--eval-every", type=non_negative, default=10_000, help="0: never")
+    t.add_argument("--eval-episodes", type=positive, default=10)
+    t.add_argument("--checkpoint-every", type=positive, default=10_000)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=_train)
-    e = sub.add_parser("eval", help="evaluate a checkpoint (any-step success rate)")
+    e = sub.add_parser(
+        "eval", parents=[common], help="evaluate a checkpoint (any-step success rate)"
+    )
     e.add_argument("checkpoint")
     e.add_argument(
         "--env", default=None, help="gymnasium id (default: the one recorded at training)"
     )
-    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--episodes", type=positive, default=50)
     e.add_argument("--seed", type=int, default=10_000)
     e.add_argument("--json", default=None, help="also write the result as JSON here")
     e.set_defaults(func=_eval)
     q = sub.add_parser(
         "quickstart",
+        parents=[common],
         help="build a small dataset, fit LAEO and BC (small preset), print their success rates",
     )
     q.add_argument("--dataset", default="fetch_push_medium_small")
-    q.add_argument("--steps", type=int, default=5_000, help="gradient steps per method")
-    q.add_argument("--episodes", type=int, default=50, help="evaluation episodes per method")
+    q.add_argument("--steps", type=positive, default=5_000, help="gradient steps per method")
+    q.add_argument("--episodes", type=positive, default=50, help="evaluation episodes per method")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--no-progress", action="store_true")
     q.set_defaults(func=_quickstart)
@@ -164,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser(
         "reproduce",
+        parents=[common],
         help="run the paper's experiments (resumable), write JSON, tables and figures",
     )
     r.add_argument(
@@ -171,13 +290,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--scale", default="cpu", choices=list(SCALES))
     r.add_argument("--out", default="docs/results", help="results folder (SCALE/NAME.json)")
-    r.add_argument("--jobs", type=int, default=1, help="training runs at once (processes)")
+    r.add_argument("--jobs", type=positive, default=1, help="training runs at once (processes)")
     r.add_argument("--force", action="store_true", help="rerun cells that have results")
     r.add_argument("--data-dir", default=None, help="dataset root (default $LAEO_DATA_DIR)")
     r.add_argument("--no-progress", action="store_true")
     r.set_defaults(func=_reproduce)
     rr = sub.add_parser(
-        "reproduce-report", help="render results JSON into tables and figures (no training)"
+        "reproduce-report",
+        parents=[common],
+        help="render results JSON into tables and figures (no training)",
     )
     rr.add_argument("--scale", default="cpu", choices=list(SCALES))
     rr.add_argument("--out", default="docs/results")
@@ -185,11 +306,35 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Entry point of the ``laeo`` script."""
-    args = build_parser().parse_args(argv)
-    args.func(args)
+def _one_line(err: BaseException) -> str:
+    message = err.args[0] if isinstance(err, KeyError) and err.args else err
+    return " ".join(str(message).split()) or type(err).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``laeo`` script: 0 on success, 1 runtime error, 2 usage error."""
+    args = build_parser().parse_args(argv)  # bad arguments exit 2 here, before any work
+    from laeo_algo.train import NonFiniteLossError
+    from laeo_data.dataset import DatasetError
+
+    error: BaseException
+    try:
+        args.func(args)
+        return 0
+    except UsageError as err:
+        code, error = EXIT_USAGE, err
+    except (LaeoAlgoError, DatasetError, NonFiniteLossError) as err:
+        code, error = EXIT_RUNTIME, err
+    except OSError as err:  # a full disk, a file that vanished mid-run
+        code, error = EXIT_RUNTIME, err
+    except KeyboardInterrupt:
+        print(f"laeo {args.command}: interrupted", file=sys.stderr)
+        return 130
+    if args.debug:
+        traceback.print_exception(error)
+    print(f"laeo {args.command}: error: {_one_line(error)}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
