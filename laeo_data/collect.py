@@ -211,25 +211,37 @@ def _make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
 def run_collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
     """Collect the episodes ``job.span`` and return them as flat arrays."""
     env = _make_env(job.env_id, job.env_kwargs)
-    episodes = []
     try:
-        for index in range(*job.span):
-            reset_seed, rng = episode_streams(job.seed, index)
-            params = job.noise.draw(rng)
-            bias = job.noise.bias_vector(params[3], env.action_space.shape[0])
-            episodes.append(
-                rollout(
-                    env,
-                    reset_seed,
-                    params,
-                    rng,
-                    bias=bias,
-                    stop_after_success=job.stop_after_success,
-                )
-            )
+        episodes = collect_episodes(
+            env, job.seed, range(*job.span), job.noise, stop_after_success=job.stop_after_success
+        )
     finally:
         env.close()
     return _flatten(episodes)
+
+
+def collect_episodes(
+    env: Any,
+    seed: int,
+    indices: Iterable[int],
+    noise: NoiseSchedule,
+    *,
+    stop_after_success: int | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """Episodes ``indices`` of the stream seeded ``seed``, each exactly as a build collects it.
+
+    Any subset can be collected on its own (every episode has its own seed stream); the
+    fingerprint check (:mod:`laeo_data.fingerprint`) uses this to rebuild a few episodes.
+    """
+    episodes = []
+    for index in indices:
+        reset_seed, rng = episode_streams(seed, index)
+        params = noise.draw(rng)
+        bias = noise.bias_vector(params[3], env.action_space.shape[0])
+        episodes.append(
+            rollout(env, reset_seed, params, rng, bias=bias, stop_after_success=stop_after_success)
+        )
+    return episodes
 
 
 def run_render_shard(job: ShardJob) -> dict[str, np.ndarray]:

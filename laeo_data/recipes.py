@@ -13,8 +13,11 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import json
+import math
 import os
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,6 +28,21 @@ from laeo_data import collect, paths
 from laeo_data.dataset import Split, SuccessExamples
 
 SMALL_SUFFIX = "_small"
+#: Success-example rollouts use the recipe seed plus this, so they never coincide with episodes.
+EXPERT_SEED_OFFSET = 1_000_003
+#: A build reproduces a recipe's frozen success rate if it lands within this many binomial
+#: standard errors of it (and never closer than :data:`MIN_TOLERANCE`): an identical stream
+#: gives the identical rate; the slack is for builds on other dependency versions.
+TOLERANCE_SE = 3.0
+MIN_TOLERANCE = 0.01
+
+
+class BandMissWarning(UserWarning):
+    """A build landed outside its recipe's acceptance band (the data were written anyway)."""
+
+
+class StreamChangedWarning(UserWarning):
+    """A build's episodes differ from the recipe's recorded fingerprint."""
 
 
 def recipe_dir() -> Path:
@@ -73,15 +91,56 @@ class Recipe:
     )
     shard_episodes: int = 50
     calibration: str = ""
+    # Frozen measurements (issue "named datasets a benchmark can stand on"): the success rate
+    # of the recipe's stream as built with the pinned dependencies, where it was measured, the
+    # fingerprint of its chosen episodes (laeo_data.fingerprint) and its reference scores.
+    measured_success_rate: float | None = None
+    measured_by: str = ""
+    fingerprint: dict[str, Any] | None = None
+    reference_scores: dict[str, Any] | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def file_name(self) -> str:
         return f"{self.name}-v{self.version}.h5"
 
+    @property
+    def total_episodes(self) -> int:
+        """Episodes a build holds (train + val); a render recipe's default is its source's."""
+        if self.kind == "render" and not self.episodes:
+            return _render_source(self).episodes
+        return self.episodes
+
+    @property
+    def frozen_success_rate(self) -> float | None:
+        """The recorded rate of this recipe's stream (a render recipe holding all of its
+        source's episodes has the source's)."""
+        if self.measured_success_rate is not None or self.kind != "render":
+            return self.measured_success_rate
+        source = _render_source(self)
+        return source.measured_success_rate if self.total_episodes == source.episodes else None
+
+    @property
+    def acceptance_band(self) -> tuple[float, float] | None:
+        """The success rates a build must land in.
+
+        With a frozen ``measured_success_rate``: that rate plus or minus
+        :data:`TOLERANCE_SE` binomial standard errors (at least :data:`MIN_TOLERANCE`), so a
+        build that reproduces the frozen stream always passes. Without one: ``success_band``,
+        the target the recipe was calibrated to.
+        """
+        p = self.frozen_success_rate
+        if p is None:
+            return self.success_band
+        n = max(self.total_episodes, 1)
+        tol = max(TOLERANCE_SE * math.sqrt(p * (1.0 - p) / n), MIN_TOLERANCE)
+        return (round(max(0.0, p - tol), 4), round(min(1.0, p + tol), 4))
+
     def to_json(self) -> dict[str, Any]:
-        """The recipe as recorded in the dataset's metadata."""
-        return {**self.raw, "name": self.name, "version": self.version}
+        """The recipe as recorded in the dataset's metadata (less its reference scores, which
+        describe evaluation, not the data, and are filled in after a build)."""
+        raw = {k: v for k, v in self.raw.items() if k != "reference_scores"}
+        return {**raw, "name": self.name, "version": self.version}
 
 
 def parse_recipe(raw: dict[str, Any], source: str | Path = "<dict>") -> Recipe:
@@ -119,6 +178,25 @@ def _load_all() -> dict[str, Recipe]:
     return recipes
 
 
+def recipe_file(name: str) -> Path:
+    """The file that declares ``name`` (a ``_small`` variant lives in its base's file)."""
+    base = name.removesuffix(SMALL_SUFFIX)
+    return recipe_dir() / f"{base}.json"
+
+
+def write_recipe_file(path: Path, raw: dict[str, Any]) -> None:
+    """Write a recipe file atomically, in the files' own layout (2-space JSON, final newline)."""
+    parse_recipe({k: v for k, v in raw.items() if k != "small"}, path)  # never write a bad one
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(json.dumps(raw, indent=2, ensure_ascii=False) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def known_names() -> list[str]:
     """Every dataset name that has a recipe (paper scale and ``_small`` variants)."""
     return sorted(_load_all())
@@ -145,6 +223,7 @@ def build(
     progress: bool = True,
     force: bool = False,
     check_band: bool = True,
+    strict: bool = False,
     backend: str = "local",
     ray_address: str | None = None,
 ) -> Path:
@@ -153,7 +232,14 @@ def build(
     ``backend="local"`` (default) runs ``workers`` processes on this machine; ``backend="ray"``
     runs each shard as a Ray task on the cluster at ``ray_address`` (or a local Ray instance).
     Finished shards of an interrupted build are reused; the final file appears atomically.
+
+    The measured success rate is checked against the recipe's :attr:`Recipe.acceptance_band`
+    and the collected episodes against its fingerprint. A miss warns (:class:`BandMissWarning`,
+    :class:`StreamChangedWarning`) naming the rate, the band, the fingerprint result and the
+    dependency versions that differ from the pins, and the data are written as usual;
+    ``strict=True`` raises instead and writes nothing. ``check_band=False`` skips the rate check.
     """
+    from laeo_data import fingerprint as fp
     from laeo_data import format as fmt
 
     recipe = name if isinstance(name, Recipe) else get_recipe(name)
@@ -171,10 +257,11 @@ def build(
         )
         _claim_shard_dir(runner.shard_dir, recipe)
         if recipe.kind == "collect":
-            train, val, examples, judged = _build_collect(recipe, runner)
+            train, val, examples, judged, streams = _build_collect(recipe, runner)
         else:
-            train, val, examples, judged = _build_render(recipe, runner)
+            train, val, examples, judged, streams = _build_render(recipe, runner)
         rate = _episode_success_rate(train, val)
+        stream_check = fp.from_build(recipe, *streams)
         metadata = {
             "dataset_name": recipe.name,
             "dataset_version": recipe.version,
@@ -185,20 +272,67 @@ def build(
             "success_examples_judged_by": judged,
             "build_seconds": round(time.time() - started, 3),
             "package_versions": package_versions(),
+            "fingerprint": {
+                "episodes": list(stream_check.episodes),
+                "expert_rollouts": stream_check.expert_rollouts,
+                "sha256": stream_check.actual,
+                "recorded": stream_check.expected,
+                "matches": stream_check.matches if stream_check.recorded else None,
+            },
         }
-        if check_band and recipe.success_band is not None:
-            lo, hi = recipe.success_band
-            if not lo <= rate <= hi:
-                raise RuntimeError(
-                    f"{recipe.name}: measured success rate {rate:.3f} is outside the recipe's "
-                    f"band [{lo}, {hi}]; recalibrate the noise schedule in "
-                    f"{recipe_dir() / (recipe.name.removesuffix(SMALL_SUFFIX) + '.json')}"
-                )
+        if recipe.kind == "render":
+            # Pixels depend on the OpenGL driver (e.g. Mesa's version): recorded with the
+            # versions, which the content hash leaves out, as it does not cover the machine.
+            metadata["package_versions"]["opengl"] = gl_versions()
+        _check_build(recipe, rate, stream_check, check_band=check_band, strict=strict)
         fmt.write_dataset(
             target, train=train, val=val, success_examples=examples, metadata=metadata
         )
         _remove_tree(runner.shard_dir)
         return target
+
+
+def _check_build(recipe: Recipe, rate: float, stream_check, *, check_band: bool, strict: bool):
+    """Warn (or, strict, raise) when a build misses its band or its fingerprint."""
+    from laeo_data import fingerprint as fp
+
+    band = recipe.acceptance_band if check_band else None
+    missed = band is not None and not band[0] <= rate <= band[1]
+    moved = stream_check.recorded and not stream_check.matches
+    if not (missed or moved):
+        return
+    differ = fp.version_differences() or "none (installed versions match the pins)"
+    frozen = (
+        f" (frozen v{recipe.version} rate {recipe.frozen_success_rate:.3f})"
+        if recipe.frozen_success_rate is not None
+        else ""
+    )
+    band_text = f"[{band[0]:.3f}, {band[1]:.3f}]" if band else "none"
+    facts = (
+        f"measured success rate {rate:.3f}, band {band_text}{frozen}; {stream_check.describe()}; "
+        f"dependency versions that differ from the pins: {differ}"
+    )
+    if strict:
+        if moved:
+            raise fp.FingerprintMismatchError(f"{stream_check.error()} ({facts})")
+        raise RuntimeError(
+            f"{recipe.name}: measured success rate {rate:.3f} is outside the recipe's band "
+            f"{band_text} ({facts}); nothing was written. Install the pinned versions, or "
+            f"recalibrate {recipe_file(recipe.name)} deliberately (new version)."
+        )
+    what = " and ".join(
+        part
+        for part, on in (("missed its band", missed), ("built a stream that moved", moved))
+        if on
+    )
+    warnings.warn(
+        f"{recipe.name} v{recipe.version} {what}: {facts}. The data were written as usual, but "
+        "results on them may not compare with the recipe's frozen ones. Install the pinned "
+        "versions (`pip install .`) and rebuild with --force to get the frozen data; "
+        "`laeo-data build --strict` refuses such builds instead.",
+        StreamChangedWarning if moved else BandMissWarning,
+        stacklevel=3,
+    )
 
 
 @dataclass(frozen=True)
@@ -243,6 +377,7 @@ def _build_collect(recipe: Recipe, runner: _Runner):
     flat = collect.concat_shards(shards)
     train, val = collect.split_train_val(flat, recipe.val_every)
     spec = recipe.success_examples
+    expert_flat = None
     rng = np.random.default_rng(np.random.SeedSequence([recipe.seed, 0x5EED]))
     if spec.source == "dataset":
         examples, _ = collect.success_pool_from_split(train, spec.pool, rng)
@@ -253,19 +388,19 @@ def _build_collect(recipe: Recipe, runner: _Runner):
         if len(examples) == 0:
             raise RuntimeError(f"{recipe.name}: the train split holds no successful state")
     elif spec.source == "expert":
-        examples = _expert_examples(recipe, spec, runner)
+        examples, expert_flat = _expert_examples(recipe, spec, runner)
         judged = (
             "last successful state of noise-free scripted-expert rollouts "
             f"({spec.settle_steps} steps past the first success)"
         )
     else:
         raise ValueError(f"{recipe.name}: success_examples.source must be 'dataset' or 'expert'")
-    return train, val, examples, judged
+    return train, val, examples, judged, (flat, expert_flat)
 
 
 def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
     # A separate seed stream, so examples never coincide with dataset episodes.
-    expert_recipe = replace(recipe, noise={}, seed=recipe.seed + 1_000_003)
+    expert_recipe = replace(recipe, noise={}, seed=recipe.seed + EXPERT_SEED_OFFSET)
     jobs = [
         replace(job, stop_after_success=spec.settle_steps)
         for job in _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
@@ -284,11 +419,12 @@ def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
             f"{recipe.name}: the scripted expert succeeded in only {len(rows)}/{spec.pool} rollouts"
         )
     rows = np.asarray(rows)
-    return SuccessExamples(
+    examples = SuccessExamples(
         observations=flat["observations"][rows],
         source_episode=np.full(len(rows), -1, dtype=np.int64),
         source_step=np.full(len(rows), -1, dtype=np.int64),
     )
+    return examples, flat
 
 
 def _render_source(recipe: Recipe) -> Recipe:
@@ -307,7 +443,7 @@ def _build_render(recipe: Recipe, runner: _Runner):
     source = replace(
         source, name=recipe.name, episodes=episodes, shard_episodes=recipe.shard_episodes
     )
-    train, val, examples, judged = _build_collect(source, runner)
+    train, val, examples, judged, streams = _build_collect(source, runner)
     splits = {}
     for split_name, split in (("train", train), ("val", val)):
         images = _render(recipe, split, runner, f"render-{split_name}")
@@ -316,7 +452,7 @@ def _build_render(recipe: Recipe, runner: _Runner):
         raise ValueError(f"{recipe.name}: image recipes need success examples from the dataset")
     rows = train.obs_starts[examples.source_episode] + examples.source_step
     examples = replace(examples, images=splits["train"].images[rows])
-    return splits["train"], splits["val"], examples, judged + "; images re-rendered"
+    return splits["train"], splits["val"], examples, judged + "; images re-rendered", streams
 
 
 def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.ndarray:
@@ -347,12 +483,47 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def gl_versions() -> dict[str, str]:
+    """The OpenGL driver that renders image sets (e.g. Mesa's version), for their metadata.
+
+    Pixels depend on the driver, so image builds record it; fingerprints cover only states.
+    """
+    out = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "")}
+    try:
+        import mujoco
+        from OpenGL import GL
+
+        context = mujoco.GLContext(8, 8)
+        context.make_current()
+        try:
+            for key in ("GL_VENDOR", "GL_RENDERER", "GL_VERSION"):
+                value = GL.glGetString(getattr(GL, key))
+                out[key] = value.decode() if value else ""
+        finally:
+            context.free()
+    except Exception as err:  # recorded, never fatal: the images were rendered already
+        out["error"] = f"{type(err).__name__}: {err}"
+    return out
+
+
+#: Recipe fields that record measurements, not how to build: editing them keeps shards.
+_MEASUREMENT_FIELDS = (
+    "raw",
+    "measured_success_rate",
+    "measured_by",
+    "fingerprint",
+    "reference_scores",
+)
+
+
 def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:
     """What finished shards depend on: the recipe, a render's source recipe, the package."""
     from laeo_data import __version__
 
     def fields(r: Recipe) -> dict[str, Any]:
-        return {f: getattr(r, f) for f in Recipe.__dataclass_fields__ if f != "raw"}
+        return {
+            f: getattr(r, f) for f in Recipe.__dataclass_fields__ if f not in _MEASUREMENT_FIELDS
+        }
 
     source = fields(_render_source(recipe)) if recipe.kind == "render" else None
     return {"recipe": fields(recipe), "source": source, "laeo_data": __version__}

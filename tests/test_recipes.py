@@ -69,8 +69,12 @@ def test_small_recipe_builds_into_its_band(name, build_small):
     dataset = laeo_data.load(path)
     recipe = recipes.get_recipe(name)
     rate = dataset.metadata["success_rate"]
-    band = recipe.success_band or recipes.get_recipe(_state_source(recipe)).success_band
+    band = recipe.acceptance_band or recipes.get_recipe(_state_source(recipe)).success_band
     assert band[0] <= rate <= band[1], f"{name}: success {rate:.3f} outside {band}"
+    if recipe.frozen_success_rate is not None:
+        # The frozen stream, rebuilt with the pinned versions, gives the frozen rate exactly.
+        assert rate == pytest.approx(recipe.frozen_success_rate, abs=1e-9)
+    assert dataset.metadata["fingerprint"]["matches"] is True
     assert dataset.train.num_episodes > 0 and len(dataset.success_examples) > 0
     assert dataset.env_id == recipe.env_id
     if dataset.is_image:
@@ -147,11 +151,27 @@ def test_two_builds_of_one_name_at_once_do_not_collide(tmp_path):
     laeo_data.verify(paths[0])
 
 
-def test_a_dataset_outside_its_band_is_not_written(tmp_path):
+def test_a_strict_build_outside_its_band_is_not_written(tmp_path):
     recipe = replace(recipes.parse_recipe(TINY), success_band=(0.99, 1.0))
     with pytest.raises(RuntimeError, match="outside the recipe's band"):
-        recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+        recipes.build(recipe, root=tmp_path, progress=False, workers=1, strict=True)
     assert not (tmp_path / recipe.file_name).exists()
+
+
+def test_a_build_outside_its_band_is_written_with_a_warning(tmp_path):
+    # A recipe frozen at a rate this stream cannot reproduce: as if built on other versions.
+    recipe = replace(recipes.parse_recipe(TINY), measured_success_rate=0.0)
+    with pytest.warns(recipes.BandMissWarning) as caught:
+        path = recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+    message = str(caught[0].message)
+    dataset = laeo_data.load(path)
+    rate = dataset.metadata["success_rate"]
+    assert rate > recipe.acceptance_band[1]
+    assert f"measured success rate {rate:.3f}" in message
+    assert "band [0.000, 0.010]" in message
+    assert "no fingerprint recorded" in message
+    assert "differ from the pins" in message
+    assert dataset.train.num_episodes > 0
 
 
 def test_shards_of_an_edited_recipe_are_not_reused(tmp_path):
@@ -159,7 +179,7 @@ def test_shards_of_an_edited_recipe_are_not_reused(tmp_path):
     # name and version must start over instead of resuming from the old noise's episodes.
     old = replace(recipes.parse_recipe(TINY), success_band=(0.99, 1.0))
     with pytest.raises(RuntimeError, match="outside the recipe's band"):
-        recipes.build(old, root=tmp_path, progress=False, workers=1)
+        recipes.build(old, root=tmp_path, progress=False, workers=1, strict=True)
     assert any((tmp_path / ".shards" / old.file_name).rglob("*.npz"))
     new = replace(old, success_band=None, noise={"gaussian_std": [0, 0.1]})
     path = recipes.build(new, root=tmp_path, progress=False, workers=1)

@@ -1,0 +1,336 @@
+"""Fingerprints of recipe streams: a few chosen episodes that pin a recipe's bytes.
+
+A named dataset is only a benchmark if every machine builds the same bytes. Each recipe file
+records the sha256 of a handful of its episodes (and of its first success-example rollouts when
+those come from the expert). The episodes are chosen by construction from the recipe's first
+:data:`SCAN_EPISODES` episode parameters, which cost nothing to draw: episode 0, and for every
+per-episode policy parameter the episodes where it is smallest and largest (so both ends of
+every noise range), or one episode per distinct value when a parameter takes only a few values
+(a mixture component). Any change to an env, an expert, the noise or the collection code that
+moves the stream then changes the fingerprint.
+
+Image datasets fingerprint the state stream they re-render (``qpos``/``qvel``, observations,
+actions), never pixels, which depend on the OpenGL driver.
+
+``python -m laeo_data.fingerprint check [NAME ...]`` checks recipes;
+``python -m laeo_data.fingerprint record NAME ...`` writes new fingerprints into recipe files,
+for a new recipe or a deliberate recalibration that comes with a version bump.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.metadata
+import json
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from laeo_data import collect
+
+if TYPE_CHECKING:
+    from laeo_data.recipes import Recipe
+
+#: Episodes whose parameters are scanned to choose the fingerprinted ones. Every ``_small``
+#: variant of the paper-size recipes has at least this many, so both share one fingerprint.
+SCAN_EPISODES = 100
+#: A parameter with at most this many distinct values is treated as a mixture component.
+MAX_COMPONENTS = 16
+#: Success-example rollouts of the noise-free expert included when the pool comes from them
+#: (the whole pool of a ``_small`` variant, the first ones of a paper-size pool).
+EXPERT_ROLLOUTS = 20
+
+#: The dependency versions the v1 fingerprints and measured success rates were recorded with
+#: (pinned in ``pyproject.toml``; a test keeps the two equal).
+FROZEN_VERSIONS: dict[str, str] = {
+    "numpy": "2.4.6",
+    "mujoco": "3.3.0",
+    "gymnasium": "1.4.0",
+    "gymnasium-robotics": "1.4.2",
+    "metaworld": "3.1.1",
+}
+
+# Episode arrays in a fixed order and byte layout, so a digest means the same on any machine.
+_LAYOUT: tuple[tuple[str, str], ...] = (
+    ("observations", "<f4"),
+    ("actions", "<f4"),
+    ("success", "u1"),
+    ("qpos", "<f8"),
+    ("qvel", "<f8"),
+    ("reset_seed", "<i8"),
+    ("policy_params", "<f8"),
+)
+
+
+class FingerprintMismatchError(RuntimeError):
+    """A recipe's seeded stream no longer gives the episodes its fingerprint records."""
+
+
+@dataclass(frozen=True)
+class FingerprintCheck:
+    """The outcome of comparing a recipe's stream with its recorded fingerprint."""
+
+    name: str
+    expected: str | None  # None: the recipe records no fingerprint
+    actual: str
+    episodes: tuple[int, ...]
+    expert_rollouts: int
+
+    @property
+    def recorded(self) -> bool:
+        return self.expected is not None
+
+    @property
+    def matches(self) -> bool:
+        return self.expected == self.actual
+
+    def describe(self) -> str:
+        """One phrase for messages: match, mismatch or nothing recorded."""
+        if not self.recorded:
+            return "no fingerprint recorded"
+        if self.matches:
+            return f"fingerprint matches ({self.actual[:12]})"
+        return f"fingerprint DIFFERS (recorded {self.expected[:12]}, built {self.actual[:12]})"
+
+    def error(self) -> FingerprintMismatchError:
+        """The error that says which recipe moved and what to do about it."""
+        from laeo_data.recipes import recipe_file
+
+        return FingerprintMismatchError(
+            f"{self.name}: its seeded stream changed: episodes {list(self.episodes)}"
+            + (f" and {self.expert_rollouts} expert rollouts" if self.expert_rollouts else "")
+            + f" hash to {self.actual}, the recipe records {self.expected}. Something that "
+            "decides the bytes (an env, a scripted expert, the noise model, the collection "
+            "code, or a dependency version: "
+            + (version_differences() or "versions match the pins")
+            + ") moved a frozen stream. Do not just overwrite the fingerprint: restore the old "
+            "behaviour, or recalibrate deliberately: bump 'version' in "
+            f"{recipe_file(self.name)}, rebuild and re-measure its success rate "
+            "(`laeo-data build NAME --force`), then `python -m laeo_data.fingerprint record NAME`."
+        )
+
+
+def episode_digest(episode: dict[str, Any]) -> str:
+    """sha256 of one episode's arrays (as returned by :func:`laeo_data.collect.rollout`)."""
+    h = hashlib.sha256()
+    for key, dtype in _LAYOUT:
+        arr = np.ascontiguousarray(np.asarray(episode[key]).astype(dtype, copy=False))
+        h.update(f"{key}:{dtype}:{arr.shape};".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def combine(indices: Sequence[int], episodes: Sequence[str], expert: Sequence[str]) -> str:
+    """One sha256 over the chosen episodes' indices and digests and the expert rollouts'."""
+    h = hashlib.sha256()
+    for index, digest in zip(indices, episodes, strict=True):
+        h.update(f"episode {index} {digest}\n".encode())
+    for index, digest in enumerate(expert):
+        h.update(f"expert {index} {digest}\n".encode())
+    return h.hexdigest()
+
+
+def _stream_recipe(recipe: Recipe) -> Recipe:
+    """The collect recipe whose stream a recipe holds (a render recipe's source, truncated)."""
+    from laeo_data import recipes
+
+    if recipe.kind != "render":
+        return recipe
+    source = recipes._render_source(recipe)
+    return replace(source, episodes=recipe.episodes or source.episodes)
+
+
+def choose_episodes(recipe: Recipe) -> tuple[int, ...]:
+    """The fingerprinted episode indices, chosen from the recipe's drawn policy parameters."""
+    stream = _stream_recipe(recipe)
+    return _choose(
+        stream.seed,
+        json.dumps(stream.noise, sort_keys=True),
+        min(stream.episodes, SCAN_EPISODES),
+    )
+
+
+@lru_cache(maxsize=256)
+def _choose(seed: int, noise_json: str, scan: int) -> tuple[int, ...]:
+    noise = collect.NoiseSchedule.from_dict(json.loads(noise_json))
+    params = np.stack([noise.draw(collect.episode_streams(seed, i)[1]) for i in range(scan)])
+    return select_from_params(params)
+
+
+def select_from_params(params: np.ndarray) -> tuple[int, ...]:
+    """Episode 0 and, per column of ``params`` (episodes x parameters), the episodes with its
+    smallest and largest value, or the first episode of each value when it takes at most
+    :data:`MAX_COMPONENTS` values (a mixture component)."""
+    chosen = {0}
+    for column in params.T:
+        if np.ptp(column) == 0:
+            continue
+        values, first = np.unique(column, return_index=True)
+        if len(values) <= MAX_COMPONENTS:
+            chosen.update(int(i) for i in first)  # one episode of every component
+        else:
+            chosen.update((int(np.argmin(column)), int(np.argmax(column))))
+    return tuple(sorted(chosen))
+
+
+def expert_rollouts(recipe: Recipe) -> int:
+    """How many success-example rollouts the fingerprint includes (0: pool from the data)."""
+    spec = _stream_recipe(recipe).success_examples
+    return min(spec.pool, EXPERT_ROLLOUTS) if spec.source == "expert" else 0
+
+
+def split_flat(flat: dict[str, np.ndarray], indices: Iterable[int]) -> list[dict[str, Any]]:
+    """Per-episode arrays of episodes ``indices`` (positions in ``flat``) of collected shards."""
+    lengths = flat["lengths"]
+    act_starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    obs_starts = act_starts + np.arange(len(lengths))
+    out = []
+    for i in indices:
+        t, o, a = int(lengths[i]), int(obs_starts[i]), int(act_starts[i])
+        out.append(
+            {
+                "observations": flat["observations"][o : o + t + 1],
+                "actions": flat["actions"][a : a + t],
+                "success": flat["success"][o : o + t + 1],
+                "qpos": flat["qpos"][o : o + t + 1],
+                "qvel": flat["qvel"][o : o + t + 1],
+                "reset_seed": flat["reset_seeds"][i],
+                "policy_params": flat["policy_params"][i],
+            }
+        )
+    return out
+
+
+def from_build(
+    recipe: Recipe, flat: dict[str, np.ndarray], expert_flat: dict[str, np.ndarray] | None
+) -> FingerprintCheck:
+    """Check a build's collected episodes (every episode of the stream, in order)."""
+    indices = choose_episodes(recipe)
+    n_expert = expert_rollouts(recipe)
+    digests = [episode_digest(ep) for ep in split_flat(flat, indices)]
+    expert = (
+        [episode_digest(ep) for ep in split_flat(expert_flat, range(n_expert))]
+        if n_expert and expert_flat is not None
+        else []
+    )
+    return _check(recipe, indices, n_expert, combine(indices, digests, expert))
+
+
+def rebuild(recipe: Recipe) -> FingerprintCheck:
+    """Collect only the fingerprinted episodes of ``recipe`` (one process) and check them."""
+    indices = choose_episodes(recipe)
+    n_expert = expert_rollouts(recipe)
+    stream = _stream_recipe(recipe)
+    settle = stream.success_examples.settle_steps if n_expert else None
+    key = json.dumps(
+        [stream.env_id, stream.env_kwargs, stream.seed, stream.noise, indices, n_expert, settle],
+        sort_keys=True,
+    )
+    return _check(recipe, indices, n_expert, _rebuild_digest(key))
+
+
+@lru_cache(maxsize=64)
+def _rebuild_digest(key: str) -> str:
+    # Recipes sharing a stream (a render recipe and its source, a _small variant) share this.
+    from laeo_data.recipes import EXPERT_SEED_OFFSET
+
+    env_id, env_kwargs, seed, noise, indices, n_expert, settle = json.loads(key)
+    env = collect._make_env(env_id, env_kwargs)
+    try:
+        schedule = collect.NoiseSchedule.from_dict(noise)
+        episodes = collect.collect_episodes(env, seed, indices, schedule)
+        expert = collect.collect_episodes(
+            env,
+            seed + EXPERT_SEED_OFFSET,
+            range(n_expert),
+            collect.NoiseSchedule(),
+            stop_after_success=settle,
+        )
+    finally:
+        env.close()
+    return combine(
+        indices, [episode_digest(e) for e in episodes], [episode_digest(e) for e in expert]
+    )
+
+
+def clear_cache() -> None:
+    """Forget rebuilt digests (tests that patch an expert need a fresh rollout)."""
+    _rebuild_digest.cache_clear()
+
+
+def _check(recipe: Recipe, indices: tuple[int, ...], n_expert: int, actual: str):
+    expected = (recipe.fingerprint or {}).get("sha256")
+    return FingerprintCheck(recipe.name, expected, actual, indices, n_expert)
+
+
+def installed_versions() -> dict[str, str]:
+    """Installed versions of the packages in :data:`FROZEN_VERSIONS`."""
+    out = {}
+    for dist in FROZEN_VERSIONS:
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+            out[dist] = importlib.metadata.version(dist)
+    return out
+
+
+def version_differences() -> str:
+    """``"mujoco 3.3.1 (pinned 3.3.0), ..."`` for every installed version that differs; ``""``."""
+    have = installed_versions()
+    return ", ".join(
+        f"{dist} {have.get(dist, 'missing')} (pinned {want})"
+        for dist, want in FROZEN_VERSIONS.items()
+        if have.get(dist) != want
+    )
+
+
+def record(names: Sequence[str]) -> None:
+    """Rebuild the fingerprinted episodes of ``names`` and write them into the recipe files."""
+    from laeo_data import recipes
+
+    for name in names:
+        recipe = recipes.get_recipe(name)
+        check = rebuild(recipe)
+        entry = {
+            "episodes": list(check.episodes),
+            "expert_rollouts": check.expert_rollouts,
+            "sha256": check.actual,
+        }
+        base = name.removesuffix(recipes.SMALL_SUFFIX)
+        path = recipes.recipe_file(base)
+        raw = json.loads(path.read_text())
+        if name == base:
+            raw["fingerprint"] = entry
+        elif raw.get("fingerprint") != entry:
+            raw.setdefault("small", {})["fingerprint"] = entry
+        else:
+            raw.get("small", {}).pop("fingerprint", None)
+        recipes.write_recipe_file(path, raw)
+        print(f"{name}: {check.actual}  episodes {list(check.episodes)}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m laeo_data.fingerprint check|record [NAME ...]``."""
+    from laeo_data import recipes
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] not in ("check", "record"):
+        print(__doc__)
+        return 2
+    names = args[1:] or recipes.known_names()
+    if args[0] == "record":
+        record(names)
+        return 0
+    failed = 0
+    for name in names:
+        check = rebuild(recipes.get_recipe(name))
+        failed += check.recorded and not check.matches
+        print(f"{name}: {check.describe()}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
