@@ -1346,13 +1346,13 @@ def load_dataset_file(
                     return LazyArray(path, f"{split}/{name}")
             if mode in ("mmap", "chunked"):
                 return LazyArray(path, f"{split}/{name}")
-            return ds[()]
+            return _read(ds, path)
 
         splits = {}
         for split in SPLITS:
             g = f[split]
             arrays = {
-                name: g[name][()]
+                name: _read(g[name], path)
                 for name in ("observations", "actions", "success", "episode_lengths")
             }
             for name in ("observations", "actions"):
@@ -1363,7 +1363,7 @@ def load_dataset_file(
                 if name not in g or (name in ("qpos", "qvel") and not sim_state):
                     continue
                 optional[name] = (
-                    big(split, name) if name in ("images", "qpos", "qvel") else g[name][()]
+                    big(split, name) if name in ("images", "qpos", "qvel") else _read(g[name], path)
                 )
                 if isinstance(optional[name], np.ndarray) and name in ("qpos", "qvel"):
                     _check_finite(optional[name], f"/{split}/{name}", path)
@@ -1379,13 +1379,13 @@ def load_dataset_file(
                 **optional,
             )
         g = f[SUCCESS_GROUP]
-        ex_obs = g["observations"][()]
+        ex_obs = _read(g["observations"], path)
         _check_finite(ex_obs, f"/{SUCCESS_GROUP}/observations", path)
         examples = SuccessExamples(
             observations=ex_obs,
-            images=g["images"][()] if "images" in g else None,
-            source_episode=g["source_episode"][()],
-            source_step=g["source_step"][()],
+            images=_read(g["images"], path) if "images" in g else None,
+            source_episode=_read(g["source_episode"], path),
+            source_step=_read(g["source_step"], path),
             source_split=_source_split(g["source_split"], path),
             judged_by=str(g.attrs.get("judged_by", "")),
         )
@@ -1549,6 +1549,12 @@ def _reading(path: Path, what: str | None = None) -> Iterator[None]:
         ) from None
 
 
+def _read(ds: h5py.Dataset, path: Path, sel: Any = ()) -> np.ndarray:
+    """``ds[sel]``, a read error naming the file and the array (one DatasetError)."""
+    with _reading(path, ds.name):
+        return ds[sel]
+
+
 def verify_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Full check of one file: structure, finiteness, D4RL flags and ``content_sha256``."""
     path = Path(path).expanduser().absolute()
@@ -1564,8 +1570,8 @@ def verify_file(path: str | os.PathLike[str]) -> dict[str, Any]:
                 success=np.zeros(0, bool),
                 lengths=lengths,
             )
-            if not np.array_equal(g["terminals"][()], s.terminals()) or not np.array_equal(
-                g["timeouts"][()], s.timeouts()
+            if not np.array_equal(_read(g["terminals"], path), s.terminals()) or not np.array_equal(
+                _read(g["timeouts"], path), s.timeouts()
             ):
                 raise DatasetError(
                     f"/{split}/terminals or timeouts disagree with the episode lengths",
@@ -1575,7 +1581,7 @@ def verify_file(path: str | os.PathLike[str]) -> dict[str, Any]:
             for name in _FINITE_FIELDS:
                 if name in g:
                     for lo, hi in _blocks(g[name]):
-                        block = g[name][lo:hi]
+                        block = _read(g[name], path, np.s_[lo:hi])
                         _check_finite(block, f"/{split}/{name}", path)
                         if name == "actions":
                             _check_actions(block, f"/{split}/actions", path, fix=_REBUILD)
@@ -1585,12 +1591,18 @@ def verify_file(path: str | os.PathLike[str]) -> dict[str, Any]:
         g = f[SUCCESS_GROUP]
         for name in _SUCCESS_FINITE_FIELDS:
             for lo, hi in _blocks(g[name]):
-                _check_finite(g[name][lo:hi], f"/{SUCCESS_GROUP}/{name}", path)
+                block = _read(g[name], path, np.s_[lo:hi])
+                _check_finite(block, f"/{SUCCESS_GROUP}/{name}", path)
         _source_split(g["source_split"], path)
         recorded = meta.get("content_sha256")
         if not recorded:
             raise DatasetError("no content_sha256 recorded", path=path, fix=_REBUILD)
-        actual = _combine_hash(meta, f, lambda _name, ds: _rehash_dataset(ds))
+
+        def rehash(_name: str, ds: h5py.Dataset) -> str:
+            with _reading(path, ds.name):
+                return _rehash_dataset(ds)
+
+        actual = _combine_hash(meta, f, rehash)
     if actual != recorded:
         raise DatasetError(
             f"checksum mismatch: content sha256 is {actual}, the file records {recorded}; "
