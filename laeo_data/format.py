@@ -8,7 +8,7 @@ This is the only module that imports h5py. The layout is documented in ``docs/fo
                            bool, optional images (N_obs, H, W, C) u1, qpos / qvel (N_obs, .) f8,
                            reset_seeds (E,) i8, policy_params (E, P) f8 (attrs["names"])
     /success_examples      observations (N, d) f4, optional images (N, H, W, C) u1,
-                           source_split (N,) S8, source_episode / source_step (N,) i8,
+                           source_split (N,) S8 or wider, source_episode / source_step (N,) i8,
                            attrs["judged_by"]
 
 Design choices (measured on this machine, see ``benchmarks/bench_load.py``):
