@@ -187,5 +187,6 @@ def test_cli_reproduce_report_renders_existing_results(tmp_path, capsys):
 
     args = build_parser().parse_args(["reproduce", "all", "--scale", "tiny", "--jobs", "2"])
     assert (args.experiments, args.scale, args.jobs) == (["all"], "tiny", 2)
-    with pytest.raises(FileNotFoundError, match="laeo reproduce all --scale tiny"):
-        main(["reproduce-report", "--scale", "tiny", "--out", str(tmp_path)])
+    # no results yet: one error line naming the command to run, exit status 1
+    assert main(["reproduce-report", "--scale", "tiny", "--out", str(tmp_path)]) == 1
+    assert "laeo reproduce all --scale tiny" in capsys.readouterr().err
