@@ -19,6 +19,7 @@ from laeo_algo.config import (
     TD3BCConfig,
     get_config,
 )
+from laeo_algo.errors import CheckpointError, LaeoAlgoError, RunError
 from laeo_algo.evaluate import EvalResult, evaluate
 from laeo_algo.train import NonFiniteLossError
 
@@ -32,14 +33,17 @@ __all__ = [
     "BCConfig",
     "CEMConfig",
     "CEMPolicy",
+    "CheckpointError",
     "DataSpec",
     "EvalResult",
     "GCRLConfig",
     "LAEOAgent",
     "LAEOConfig",
+    "LaeoAlgoError",
     "NonFiniteLossError",
     "ORILConfig",
     "PURLConfig",
+    "RunError",
     "TD3BCConfig",
     "TrainState",
     "evaluate",
