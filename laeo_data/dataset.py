@@ -261,9 +261,10 @@ class Dataset:
         import laeo_data  # noqa: F401  registers the LAEO ids
 
         if self.env_id is None:
-            raise ValueError(
+            raise DatasetError(
                 f"dataset {self.name or self.path!r} records no env id; it was written from "
-                "trajectories of an environment laeo_data does not know"
+                "trajectories of an environment laeo_data does not know",
+                fix="make that environment yourself (pass it as eval_env= / --env)",
             )
         return gym.make(self.env_id, **{**self.env_kwargs, **overrides})
 

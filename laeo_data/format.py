@@ -1235,7 +1235,13 @@ def _mmap_cache(
         with paths.file_lock(target):
             if not target.exists():
                 _build_npy_cache(path, f"{split}/{name}", target)
-    array = np.load(target, mmap_mode="r")
+    try:
+        array = np.load(target, mmap_mode="r")
+    except ValueError:  # a damaged cache (e.g. truncated by hand): it is only a copy, rebuild it
+        with paths.file_lock(target):
+            target.unlink(missing_ok=True)
+            _build_npy_cache(path, f"{split}/{name}", target)
+        array = np.load(target, mmap_mode="r")
     # Minibatches read random frames: without this hint the kernel's readahead (8 MB on this
     # machine's disk) would pull megabytes from disk for every 12 KB frame of a cold cache.
     handle = getattr(array, "_mmap", None)

@@ -357,7 +357,18 @@ def import_minari(
         metadata: extra metadata (overrides what is derived).
     """
     minari = require_minari()
-    mds = minari.load_dataset(source) if isinstance(source, str) else source
+    if isinstance(source, str):
+        try:
+            mds = minari.load_dataset(source)
+        except (FileNotFoundError, ValueError) as err:  # unknown or malformed id
+            root = os.environ.get("MINARI_DATASETS_PATH") or "~/.minari/datasets"
+            raise DatasetError(
+                f"cannot open Minari dataset {source!r} ({err})",
+                path=root,
+                fix="check the id (`minari list local`) and $MINARI_DATASETS_PATH",
+            ) from None
+    else:
+        mds = source
     storage = mds.storage
     raw_meta = storage.metadata
     laeo_meta: dict[str, Any] = {}

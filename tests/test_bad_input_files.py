@@ -513,3 +513,17 @@ def test_data_root_under_a_file(tmp_path, monkeypatch):
             tmp_path / "afile" / "toy-v1.h5", train=train, val=val, success_examples=ex
         )
     assert (tmp_path / "afile").read_text() == "x"
+
+
+def test_damaged_mmap_cache_is_rebuilt(tmp_path):
+    """The cache is only a copy: a truncated one is rebuilt from the (sound) dataset."""
+    path = _base(tmp_path, image=(8, 8, 3))
+    good = np.array(laeo_data.load(path, lazy="mmap", quiet=True).train.images)  # a copy
+    (cache,) = tmp_path.glob("*.train-images.*.npy")
+    head = cache.read_bytes()[:200]
+    cache.unlink()  # a new file, not the mapped one cut in place (that is SIGBUS for a mapper)
+    cache.write_bytes(head)
+    dataset_bytes = path.read_bytes()
+    again = laeo_data.load(path, lazy="mmap", quiet=True)
+    np.testing.assert_array_equal(np.asarray(again.train.images), good)
+    assert path.read_bytes() == dataset_bytes

@@ -318,3 +318,24 @@ def test_minari_export_declares_the_envs_spaces(tmp_path, monkeypatch, env_id):
     assert recovered.observation_space == mds.observation_space
     assert recovered.action_space == mds.action_space
     recovered.close()
+
+
+def test_import_unknown_minari_dataset(tmp_path, monkeypatch):
+    pytest.importorskip("minari")
+    from laeo_data.minari_io import import_minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    for dataset_id in ("laeo/never_made-v0", "laeo/bad.id-v0"):
+        with pytest.raises(DatasetError, match=f"cannot open Minari dataset '{dataset_id}'"):
+            import_minari(dataset_id, tmp_path / "out-v1.h5")
+    assert not (tmp_path / "out-v1.h5").exists()
+
+
+def test_recover_env_without_env_id(tmp_path):
+    path = laeo_data.write_dataset(
+        tmp_path / "mine-v1.h5",
+        train=no_image(episodes(2)),
+        success_examples=examples(image=False),
+    )
+    with pytest.raises(DatasetError, match="records no env id"):
+        laeo_data.load(path, quiet=True).recover_env()
