@@ -7,6 +7,7 @@ choose_gl_backend()  # before anything imports mujoco
 from laeo_data.dataset import Dataset, DatasetError, Split, SuccessExamples  # noqa: E402
 from laeo_data.envs import ENV_IDS, register_envs, scripted_expert  # noqa: E402
 from laeo_data.format import load, verify, write_dataset  # noqa: E402
+from laeo_data.reference import ReferenceScores, normalized_score, reference_scores  # noqa: E402
 
 register_envs()
 
@@ -16,10 +17,13 @@ __all__ = [
     "ENV_IDS",
     "Dataset",
     "DatasetError",
+    "ReferenceScores",
     "Split",
     "SuccessExamples",
     "__version__",
     "load",
+    "normalized_score",
+    "reference_scores",
     "register_envs",
     "scripted_expert",
     "verify",

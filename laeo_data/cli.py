@@ -77,6 +77,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
             workers=args.workers,
             force=args.force,
             check_band=not args.no_band_check,
+            strict=args.strict,
             backend=args.backend,
             ray_address=args.address,
         )
@@ -89,9 +90,32 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
     dataset = laeo_data.load(args.name, build=False)
     print(dataset.summary() if hasattr(dataset, "summary") else dataset)
+    _print_reference_scores(args.name)
     if args.json:
         print(json.dumps(dataset.metadata, indent=2, sort_keys=True))
     return 0
+
+
+def _print_reference_scores(name: str) -> None:
+    """The dataset card's reference scores, when the name has a recipe that records them."""
+    from laeo_data import reference
+
+    try:
+        scores = reference.reference_scores(name)
+    except KeyError as err:
+        print(f"reference scores: none ({err.args[0] if err.args else err})")
+        return
+
+    def pct(value: float | None) -> str:
+        return "-" if value is None else f"{value:.1%}"
+
+    bc = "-" if scores.bc_mean is None else f"{scores.bc_mean:.1%} ± {pct(scores.bc_se)}"
+    print(
+        f"reference scores: random {pct(scores.random)}, expert {pct(scores.expert)}, "
+        f"data {pct(scores.data)}, BC {bc}  "
+        "(normalised score = 100 * (s - random) / (expert - random))"
+    )
+    print(f"  protocol: {scores.protocol}")
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
@@ -153,6 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--force", action="store_true", help="rebuild even if the file exists")
     build.add_argument(
         "--no-band-check", action="store_true", help="write even if success is outside the band"
+    )
+    build.add_argument(
+        "--strict",
+        action="store_true",
+        help="fail (write nothing) when the success rate misses its band or the stream its "
+        "fingerprint; default: warn and write",
     )
     build.add_argument(
         "--backend",

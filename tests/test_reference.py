@@ -1,0 +1,56 @@
+"""Reference scores: recorded for every named dataset, re-measurable, shown by ``laeo-data info``."""
+
+from __future__ import annotations
+
+import pytest
+
+import laeo_data
+from laeo_data import cli, recipes, reference
+
+NAMES = recipes.known_names()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_named_dataset_has_measured_reference_scores(name):
+    scores = laeo_data.reference_scores(name)
+    stored = recipes.get_recipe(name).reference_scores
+    assert stored["episodes"] >= 50
+    assert f"reset seeds {reference.EVAL_SEED}.." in scores.protocol
+    assert 0.0 <= scores.random < scores.expert <= 1.0
+    assert scores.data == recipes.get_recipe(name).frozen_success_rate
+    assert laeo_data.normalized_score(name, scores.random) == pytest.approx(0.0)
+    assert laeo_data.normalized_score(name, scores.expert) == pytest.approx(100.0)
+    mid = (scores.random + scores.expert) / 2
+    assert laeo_data.normalized_score(name, mid) == pytest.approx(50.0)
+
+
+def test_recorded_scores_are_what_the_protocol_measures():
+    # Measured, never typed in: re-measure one env configuration and compare exactly.
+    recipe = recipes.get_recipe("fetch_reach_medium")
+    stored = recipe.reference_scores
+    again = reference.measure(recipe.env_id, recipe.env_kwargs, episodes=stored["episodes"])
+    assert again["random"] == stored["random"]
+    assert again["expert"] == stored["expert"]
+    assert again["protocol"] == stored["protocol"]
+
+
+def test_unknown_scores_say_how_to_measure_them():
+    raw = dict(recipes.get_recipe("fetch_reach_medium").raw)
+    raw.pop("reference_scores")
+    recipe = recipes.parse_recipe(raw | {"name": "no_scores"})
+    assert recipe.reference_scores is None
+    with pytest.raises(KeyError, match=r"no_scores: .*benchmarks/reference_scores\.py --write"):
+        laeo_data.reference_scores(recipe)
+    with pytest.raises(KeyError, match="fetch_push_medium"):  # lists the known names
+        laeo_data.reference_scores("fetch_psh_medium")
+
+
+def test_info_prints_the_reference_scores(build_small, built_root, monkeypatch, capsys):
+    build_small("fetch_reach_medium_small")
+    monkeypatch.setenv("LAEO_DATA_DIR", str(built_root))
+    assert cli.main(["info", "fetch_reach_medium_small"]) == 0
+    out = capsys.readouterr().out
+    scores = laeo_data.reference_scores("fetch_reach_medium_small")
+    assert f"random {scores.random:.1%}, expert {scores.expert:.1%}" in out
+    assert f"data {scores.data:.1%}" in out
+    assert "protocol: laeo_algo.evaluate.evaluate" in out
