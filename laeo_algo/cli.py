@@ -99,12 +99,22 @@ def _train(args: argparse.Namespace) -> None:
     if args.method != "laeo":  # LAEO keeps its historical run name
         stem = f"{stem}-{args.method}"
     out = Path(args.out or f"runs/{stem}-{args.preset}-s{args.seed}")
+    if args.actor_variant and args.method != "laeo":
+        raise UsageError(
+            f"--actor-variant is LAEO's actor objective; --method {args.method} has none "
+            "(drop --actor-variant or use --method laeo)"
+        )
+    overrides = {"actor_variant": args.actor_variant} if args.actor_variant else {}
+    try:  # the config is an argument too: check it before loading anything
+        cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
+    except (KeyError, TypeError, ValueError) as err:
+        raise UsageError(
+            f"--preset {args.preset} --method {args.method}: {_one_line(err)}"
+        ) from None
     _check_writable_dir(out, "--out")  # before loading or training anything
     dataset = laeo_data.load(args.dataset)
     if args.num_success_examples is not None:
         dataset.select_success_examples(args.num_success_examples)  # too many: fail now
-    overrides = {"actor_variant": args.actor_variant} if args.actor_variant else {}
-    cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
     agent = laeo_algo.fit(
         dataset,
         cfg,
