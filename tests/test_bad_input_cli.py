@@ -190,6 +190,7 @@ def test_laeo_train_too_many_success_examples(root, toy, tmp_path, capsys):
         (["--num-success-examples", "0"], ["--num-success-examples"]),
         (["--eval-every", "-1"], ["--eval-every"]),
         (["--method", "nope"], ["--method"]),
+        (["--method", "bc", "--actor-variant", "jensen"], ["--actor-variant", "--method bc"]),
     ],
 )
 def test_laeo_train_bad_arguments(root, toy, tmp_path, capsys, extra, needles):
