@@ -712,6 +712,13 @@ def write_dataset(
             carry their own ``policy_param_names``).
         compression: ``"gzip"`` (default, level ``compression_level``), ``"lzf"`` or ``None``.
         overwrite: replace an existing file (atomically) or raise ``FileExistsError``.
+
+    Raises:
+        DatasetError: input that breaks the writer's contract (``docs/format.md``): a missing
+            or unknown episode key, an optional key in only some episodes, not T+1
+            observations for T actions, actions outside [-1, 1], NaN/inf, metadata that is not
+            strict JSON, an empty train split, no success examples, or a directory that cannot
+            be written. Nothing is written then, and an existing file at ``path`` is kept.
     """
     writer = DatasetWriter(
         path,
