@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 EXIT_RUNTIME = 1
@@ -145,7 +147,14 @@ def _cmd_import_minari(args: argparse.Namespace) -> int:
     from laeo_data import minari_io
 
     minari_io.require_minari()
-    dataset = minari_io.import_minari(args.dataset_id, path=args.output)
+    output = Path(args.output).expanduser()
+    if output.is_dir():
+        raise UsageError(f"output {output} is a directory; give the path of the .h5 file to write")
+    parent = next((p for p in (output.parent, *output.parents) if p.exists()), Path("."))
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        # checked before converting anything, so a long import is not lost at the end
+        raise UsageError(f"output {output}: {parent} is not a writable directory")
+    dataset = minari_io.import_minari(args.dataset_id, path=output)
     print(
         f"imported {args.dataset_id}: {dataset.train.num_episodes} train episodes -> {args.output}"
     )

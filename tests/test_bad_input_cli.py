@@ -274,3 +274,23 @@ def test_console_scripts_exit_with_the_status(tmp_path):
         )
         assert proc.returncode == 1, proc.stderr
         assert "Traceback" not in proc.stderr
+
+
+def test_import_minari_unwritable_output_is_found_first(root, tmp_path, capsys):
+    pytest.importorskip("minari")
+    (tmp_path / "afile").write_text("x")
+    for output, needle in (
+        (tmp_path / "afile" / "out-v1.h5", "is not a writable directory"),
+        (root, "is a directory"),
+    ):
+        status, _out, err = run(
+            data_cli.main, ["import-minari", "laeo/never_made-v0", str(output)], capsys
+        )
+        assert status == 2
+        assert_one_line_error(err, needle)
+    # a good output but an unknown id: a runtime error naming the id
+    argv = ["import-minari", "laeo/never_made-v0", str(tmp_path / "out-v1.h5")]
+    status, _out, err = run(data_cli.main, argv, capsys)
+    assert status == 1
+    assert_one_line_error(err, "cannot open Minari dataset 'laeo/never_made-v0'")
+    assert not (tmp_path / "out-v1.h5").exists()
