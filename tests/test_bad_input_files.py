@@ -315,7 +315,70 @@ def corrupt_state_chunk(d):
     return path, "cannot read.*the file is corrupt"
 
 
+def negative_lengths(d):
+    path = _base(d)
+    with h5py.File(path, "r+") as f:
+        lengths = f["train/episode_lengths"][()]
+        lengths[0], lengths[1] = -lengths[0], lengths[1] + 2 * lengths[0]  # same sum
+        f["train/episode_lengths"][...] = lengths
+    return path, "/train/episode_lengths has negative entries"
+
+
+def val_dims_mismatch(d):
+    path = _base(d)
+    with h5py.File(path) as f:
+        qpos = f["val/qpos"][()]
+    replace(path, "val/qpos", qpos[:, :3])
+    return path, r"shape mismatch: /train/qpos rows are \(7,\), /val/qpos \(3,\)"
+
+
+def missing_success_group(d):
+    path = _base(d)
+    with h5py.File(path, "r+") as f:
+        del f["success_examples"]
+    return path, "missing group /success_examples"
+
+
+def example_rows_mismatch(d):
+    path = _base(d)
+    with h5py.File(path) as f:
+        step = f["success_examples/source_step"][()]
+    replace(path, "success_examples/source_step", step[:-1])
+    return path, "/success_examples/source_step has 11 rows, observations 12"
+
+
+def example_images_missing(d):
+    path = _base(d, image=(8, 8, 3))
+    with h5py.File(path, "r+") as f:
+        del f["success_examples/images"]
+    return path, r"missing field /success_examples/images \(the dataset has images\)"
+
+
+def metadata_not_object(d):
+    path = _base(d)
+    with h5py.File(path, "r+") as f:
+        f.attrs[fmt.METADATA_ATTR] = "[1, 2]"
+    return path, "metadata is not a JSON object"
+
+
+def source_split_not_ascii(d):
+    path = _base(d)
+    with h5py.File(path) as f:
+        labels = f["success_examples/source_split"][()]
+    labels[0] = b"\xff\xfe"
+    replace(path, "success_examples/source_split", labels)
+    rehash(path)
+    return path, "source_split holds bytes that are not ASCII"
+
+
 DAMAGE = [
+    negative_lengths,
+    val_dims_mismatch,
+    missing_success_group,
+    example_rows_mismatch,
+    example_images_missing,
+    metadata_not_object,
+    source_split_not_ascii,
     missing_file,
     directory,
     not_hdf5,
@@ -527,3 +590,39 @@ def test_damaged_mmap_cache_is_rebuilt(tmp_path):
     again = laeo_data.load(path, lazy="mmap", quiet=True)
     np.testing.assert_array_equal(np.asarray(again.train.images), good)
     assert path.read_bytes() == dataset_bytes
+
+
+def test_timeouts_disagree_only_verify_reads_them(tmp_path):
+    path = _base(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f["train/timeouts"][0] = not f["train/timeouts"][0]
+    rehash(path)
+    before = snapshot(tmp_path)
+    laeo_data.load(path, quiet=True)  # load derives them from the lengths
+    with pytest.raises(DatasetError, match="terminals or timeouts disagree"):
+        laeo_data.verify(path)
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("mode", ["chunked", "mmap"])
+def test_corrupt_qpos_chunk_read_lazily(tmp_path, mode):
+    """qpos/qvel of image datasets are LazyArrays in the lazy modes: a bad chunk is reported
+    when it is read."""
+    path = _base(tmp_path, image=(8, 8, 3))
+    # big enough for a second chunk: rewrite qpos with small chunks
+    with h5py.File(path) as f:
+        qpos = f["train/qpos"][()]
+    with h5py.File(path, "r+") as f:
+        del f["train/qpos"]
+        f.create_dataset("train/qpos", data=qpos, chunks=(8, 7), compression="gzip")
+    rehash(path)
+    flip_chunk(path, "train/qpos", chunk=1)
+    before = snapshot(tmp_path)
+    ds = laeo_data.load(path, lazy=mode, quiet=True)
+    with pytest.raises(DatasetError, match="cannot read /train/qpos: the file is corrupt"):
+        ds.train.qpos[8:16]
+    with pytest.raises(DatasetError, match="cannot read /train/qpos"):
+        laeo_data.load(path, lazy=False, quiet=True)
+    # the dataset is untouched (mmap mode legitimately caches the sound images beside it)
+    after = {k: v for k, v in snapshot(tmp_path).items() if not k.endswith(".npy")}
+    assert after == before
