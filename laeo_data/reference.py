@@ -146,6 +146,8 @@ def measure(
     from laeo_algo.evaluate import evaluate, make_env
 
     out: dict[str, Any] = {}
+    skipped: dict[str, list[int] | None] = {}
+    options: dict[str, Any] = {}
     for label in ("random", "expert"):
         env = _info_tap(make_env(env_id, **(env_kwargs or {})))
         try:
@@ -160,15 +162,29 @@ def measure(
         out[label] = result.success_rate
         out[f"{label}_se"] = result.stderr
         out["reset_successes"] = int(env.reset_successes)
+        # Newer protocol versions skip already-solved resets and may pass reset options.
+        seen = getattr(result, "skipped_seeds", None)
+        skipped[label] = None if seen is None else [int(x) for x in seen]
+        options = dict(getattr(result, "reset_options", None) or {})
     out["episodes"] = episodes
     out["seed"] = seed
+    if skipped["expert"] is None:
+        resets = (
+            f"reset seeds {seed}..{seed + episodes - 1}, every reset kept "
+            f"({out['reset_successes']} of them already satisfy the task at reset)"
+        )
+    else:
+        resets = (
+            f"reset seeds from {seed} in order, resets already satisfying the task skipped "
+            f"({len(skipped['random'])} for random, {len(skipped['expert'])} for the expert)"
+        )
     out["protocol"] = (
         f"laeo_algo.evaluate.evaluate in {env_id}"
         + (f" {env_kwargs}" if env_kwargs else "")
-        + f": {episodes} episodes, reset seeds {seed}..{seed + episodes - 1}, every reset kept "
-        f"({out['reset_successes']} of them already satisfy the task at reset); an episode "
-        "succeeds if info['is_success'] holds after any action, up to the env's time limit; "
-        "expert = noise-free scripted expert (deterministic), random = uniform actions from "
-        f"numpy Generator([{seed}, episode])"
+        + f": {episodes} episodes, {resets}"
+        + (f", reset options {options}" if options else "")
+        + "; an episode succeeds if info['is_success'] holds after any action, up to the env's "
+        "time limit; expert = noise-free scripted expert (deterministic), random = uniform "
+        f"actions from numpy Generator([{seed}, episode])"
     )
     return out
