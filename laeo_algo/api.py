@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -16,9 +17,11 @@ from laeo_algo.agents import AGENTS
 from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
 from laeo_algo.config import config_to_dict, get_config
+from laeo_algo.errors import RunError
 from laeo_algo.evaluate import EvalResult, evaluate
-from laeo_algo.sampler import device_data
-from laeo_algo.train import TrainLog, train_loop
+from laeo_algo.normalization import ObsNormalizer
+from laeo_algo.sampler import DeviceData, device_data
+from laeo_algo.train import TrainLog, run_steps, train_loop
 
 
 @partial(jax.jit, static_argnums=0)
@@ -50,6 +53,9 @@ class Agent:
         self.state = state
         self.meta = dict(meta or {})
         self.log = log or TrainLog()
+        norm = self.meta.get("obs_norm")
+        #: The train-split standardisation the networks were trained under (None: raw inputs).
+        self.normalizer: ObsNormalizer | None = ObsNormalizer.from_dict(norm) if norm else None
 
     @property
     def config(self) -> Any:
@@ -72,9 +78,24 @@ class Agent:
     def step(self) -> int:
         return int(self.state.step)
 
+    def normalize(self, obs: Any) -> jax.Array:
+        """Raw observation(s) -> what the networks take: standardised states (when the agent
+        was trained with ``normalize_obs``), uint8 images unchanged. CEM and :meth:`act` /
+        :meth:`critic` call this; call it yourself before using ``impl`` functions directly."""
+        x = np.asarray(obs)
+        shape = tuple(self.spec.obs_shape)
+        if x.shape[x.ndim - len(shape) :] != shape:
+            raise ValueError(
+                f"observation shape {x.shape} does not end in the agent's observation shape "
+                f"{shape}; pass one observation {shape} or a batch (N, *{shape})"
+            )
+        if self.spec.is_image:
+            return jnp.asarray(x, dtype=jnp.uint8)
+        x = jnp.asarray(x, dtype=jnp.float32)
+        return x if self.normalizer is None else self.normalizer(x)
+
     def _obs(self, obs: Any) -> tuple[jax.Array, bool]:
-        dtype = jnp.uint8 if self.spec.is_image else jnp.float32
-        x = jnp.asarray(np.asarray(obs), dtype=dtype)
+        x = self.normalize(obs)
         single = x.ndim == len(self.spec.obs_shape)
         return (x[None] if single else x), single
 
@@ -119,6 +140,41 @@ def load_agent(path: str | os.PathLike[str]) -> Agent:
     return Agent(impl, restore_state(template, raw), meta)
 
 
+def default_preset() -> tuple[str, str]:
+    """``(preset, reason)`` that :func:`fit` uses when given no config: ``paper`` on an
+    accelerator, ``small`` on a CPU (the paper preset runs ~4 steps/s on a 2-core CPU, so its
+    500,000 steps would take more than a day)."""
+    backend = jax.default_backend()
+    if backend == "cpu":
+        return "small", "JAX runs on the CPU"
+    return "paper", f"JAX runs on {backend}"
+
+
+def _estimate_seconds(
+    impl: AgentBase, state: TrainState, data: DeviceData, steps_per_call: int, total: int
+) -> float:
+    """Wall seconds of ``total`` steps, timed on two throw-away chunks of a copy of ``state``.
+
+    The first chunk compiles the program the training loop then reuses; the second is timed.
+    The copy is discarded, so the run itself is unchanged.
+    """
+    probe = jax.tree_util.tree_map(jnp.copy, state)
+    probe, _ = run_steps(impl, probe, data, steps_per_call)
+    jax.block_until_ready(probe)
+    t0 = time.perf_counter()
+    probe, _ = run_steps(impl, probe, data, steps_per_call)
+    jax.block_until_ready(probe)
+    return (time.perf_counter() - t0) * total / steps_per_call
+
+
+def _format_duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 def fit(
     dataset: Any,
     config: Any = None,
@@ -142,48 +198,69 @@ def fit(
     Args:
         dataset: a ``laeo_data.Dataset`` (state or image; images are used when present).
         config: preset name (``"paper"``, ``"small"``, ...) of ``method`` or a config of that
-            method's class (``laeo_algo.config.CONFIG_CLASSES``); ``None`` = ``paper``.
+            method's class (``laeo_algo.config.CONFIG_CLASSES``). ``None`` picks the preset by
+            backend (:func:`default_preset`: ``paper`` on a GPU/TPU, ``small`` on a CPU) and
+            prints one line with the choice, the reason and the expected wall time, measured on
+            a short warm-up. ``config="paper"`` forces the paper preset anywhere.
         method: ``"laeo"`` (default), ``"gcrl"``, ``"bc"``, ``"oril"``, ``"purl"`` or
             ``"td3bc_oracle"`` (the oracle-reward upper bound: the only method that reads the
             dataset's ``success`` flags); see ``laeo_algo.agents.AGENTS``.
         steps: total gradient steps (default ``config.steps``).
         seed: seeds parameter init and every minibatch/actor draw.
-        num_success_examples: use the first N of the dataset's example pool (default: config's,
-            ``None`` = all).
+        num_success_examples: use the first N of the dataset's example pool (default: config's;
+            the ``paper`` preset uses 200, ``small`` the whole pool).
         eval_every: evaluate every this many steps (and at the end) in ``eval_env`` or, if that is
             ``None``, the dataset's env when it records one; 0 disables.
-        eval_episodes, eval_seed: episodes per evaluation and the first reset seed.
+        eval_episodes, eval_seed: episodes per evaluation and the first reset seed (see
+            :func:`laeo_algo.evaluate` for the protocol).
         checkpoint_dir: where ``checkpoint.msgpack`` is written (every ``checkpoint_every`` steps
             and at the end); with ``resume`` an existing checkpoint there is continued
             bit-for-bit.
         progress: show a tqdm bar with steps/s and losses.
 
+    State observations are standardised with the train split's mean and std unless the config
+    says ``normalize_obs=False``; the statistics are stored in the agent and its checkpoints.
+
     Raises:
+        laeo_algo.errors.RunError: ``steps`` < 1, or a checkpoint that cannot be resumed.
         laeo_algo.train.NonFiniteLossError: a loss became NaN/inf (the last good checkpoint stays).
     """
     if method not in AGENTS:
         raise KeyError(f"unknown method {method!r}; known: {sorted(AGENTS)}")
     agent_cls, _ = AGENTS[method]
+    auto = config is None
+    if auto:
+        config, reason = default_preset()
     cfg = get_config(config, method=method)
+    total = int(steps if steps is not None else cfg.steps)
+    if total < 1:
+        raise RunError(f"steps must be >= 1, got {total}")
     n_ex = (
         num_success_examples
         if num_success_examples is not None
         else getattr(cfg, "num_success_examples", None)
     )
     examples = dataset.select_success_examples(n_ex)
+    normalizer = None
+    if cfg.normalize_obs and not dataset.is_image:
+        normalizer = ObsNormalizer.from_observations(dataset.train.observations)
     # Only the oracle-reward baseline uploads the success flags; the others cannot read them.
     data = device_data(
-        dataset.train, examples, use_images=dataset.is_image, with_success=agent_cls.needs_success
+        dataset.train,
+        examples,
+        use_images=dataset.is_image,
+        with_success=agent_cls.needs_success,
+        normalizer=normalizer,
     )
     spec = DataSpec.from_data(data)
     impl = agent_cls(cfg, spec)
-    total = int(steps if steps is not None else cfg.steps)
     meta = {
         "agent": method,
         "config": config_to_dict(cfg),
         "spec": spec.to_dict(),
         "seed": seed,
         "num_success_examples": n_ex,
+        "obs_norm": None if normalizer is None else normalizer.to_dict(),
         "dataset": getattr(dataset, "name", None),
         "env_id": getattr(dataset, "env_id", None),
         "env_kwargs": getattr(dataset, "env_kwargs", {}),
@@ -194,13 +271,22 @@ def fit(
     ckpt = checkpoint_path(checkpoint_dir) if checkpoint_dir is not None else None
     if ckpt is not None and resume and ckpt.exists():
         old_meta, raw = read_checkpoint(ckpt)
-        for key in ("agent", "config", "spec", "seed", "num_success_examples"):
+        for key in ("agent", "config", "spec", "seed", "num_success_examples", "obs_norm"):
             if old_meta.get(key) != meta[key]:
-                raise ValueError(
+                raise RunError(
                     f"{ckpt}: cannot resume, {key} differs ({old_meta.get(key)!r} vs {meta[key]!r}); use another checkpoint_dir or resume=False"
                 )
         state = restore_state(state, raw)
     state = impl.prepare(state, data)
+    if auto:
+        left = max(total - int(state.step), 0)
+        eta = _estimate_seconds(impl, state, data, cfg.steps_per_call, left) if left else 0.0
+        print(
+            f"laeo_algo.fit: no config given, using the {config!r} preset ({reason}); "
+            f"{left:,} steps, expected about {_format_duration(eta)} of training"
+            + (" (config='paper' forces the paper preset)" if config != "paper" else ""),
+            flush=True,
+        )
 
     eval_fn = None
     env = eval_env

@@ -147,8 +147,9 @@ class CEMPolicy:
         success observation (state vector or image); ``key``: a PRNG key or an int seed."""
         self.agent = agent
         self.config = config or CEMConfig()
-        dtype = jnp.uint8 if agent.spec.is_image else jnp.float32
-        self.example = jnp.asarray(np.asarray(example), dtype)
+        # The example and every observation enter the critic as the agent saw them in training
+        # (standardised states, raw uint8 images).
+        self.example = agent.normalize(example)
         if self.example.shape != tuple(agent.spec.obs_shape):
             raise ValueError(
                 f"example shape {self.example.shape} != observation shape {agent.spec.obs_shape}"
@@ -171,13 +172,12 @@ class CEMPolicy:
 
     def act(self, obs: Any) -> np.ndarray:
         """CEM action for one observation."""
-        dtype = jnp.uint8 if self.agent.spec.is_image else jnp.float32
         key = jax.random.fold_in(jax.random.fold_in(self.key, self._episode), self._t)
         self._t += 1
         a, s = cem_action(
             self.agent.impl,
             self.agent.params,
-            jnp.asarray(np.asarray(obs), dtype),
+            self.agent.normalize(obs),
             self.example,
             key,
             self.config,

@@ -17,15 +17,22 @@ import flax.serialization
 import jax
 import numpy as np
 
+from laeo_algo.errors import CheckpointError
+
 FORMAT = "laeo_algo.checkpoint"
-VERSION = 1
+#: 2: the observation standardisation (``meta["obs_norm"]``) is part of the agent. A version-1
+#: checkpoint was trained on raw observations with no record of it; loading one would give an
+#: agent whose inputs are silently wrong, so it is refused.
+VERSION = 2
 CHECKPOINT_NAME = "checkpoint.msgpack"
 
 
 def checkpoint_path(path: str | os.PathLike[str]) -> Path:
     """A checkpoint file path: ``path`` itself, or ``path/checkpoint.msgpack`` for a directory."""
     p = Path(path)
-    return p / CHECKPOINT_NAME if p.is_dir() or p.suffix == "" else p
+    # A suffix-less path is a run directory unless it is an existing file (then it is read and
+    # judged as a checkpoint, so a wrong file gets "not a checkpoint", not "no checkpoint").
+    return p / CHECKPOINT_NAME if p.is_dir() or (p.suffix == "" and not p.is_file()) else p
 
 
 def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, Any]) -> Path:
@@ -60,16 +67,32 @@ def write_atomic(target: Path, blob: bytes) -> Path:
 def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """``(meta, raw state dict)`` of a checkpoint file; raises a clear error on a bad file."""
     target = checkpoint_path(path)
+    if not target.exists():
+        raise CheckpointError(
+            f"{target}: no checkpoint there; give a run directory written by `laeo train` "
+            "(or fit(checkpoint_dir=...)) or its checkpoint.msgpack"
+        )
     try:
         raw = flax.serialization.msgpack_restore(target.read_bytes())
-    except FileNotFoundError:
-        raise
     except Exception as e:
-        raise ValueError(f"{target}: not a readable laeo_algo checkpoint ({e})") from e
+        raise CheckpointError(
+            f"{target}: not a readable laeo_algo checkpoint ({type(e).__name__}: {e}); "
+            "it may be truncated or another kind of file: retrain to write a new one"
+        ) from e
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-        raise ValueError(f"{target}: not a laeo_algo checkpoint")
-    if raw.get("version") != VERSION:
-        raise ValueError(f"{target}: checkpoint version {raw.get('version')}, expected {VERSION}")
+        raise CheckpointError(f"{target}: not a laeo_algo checkpoint (no laeo_algo format tag)")
+    version = raw.get("version")
+    if version != VERSION:
+        why = (
+            "it predates observation standardisation and records no input statistics"
+            if isinstance(version, int) and version < VERSION
+            else "it was written by a newer laeo"
+        )
+        raise CheckpointError(
+            f"{target}: checkpoint format version {version}, this laeo reads version {VERSION} "
+            f"({why}); retrain with this version (`laeo train DATASET --out DIR` or "
+            "laeo_algo.fit(..., checkpoint_dir=DIR)) or use the laeo release that wrote it"
+        )
     return json.loads(raw["meta"]), raw["state"]
 
 

@@ -195,7 +195,8 @@ def _quickstart(args: argparse.Namespace) -> None:
         args.dataset,
         steps=args.steps,
         episodes=args.episodes,
-        seed=args.seed,
+        seeds=args.seeds,
+        jobs=args.jobs,
         progress=not args.no_progress,
     )
     print(quickstart.report(result))
@@ -285,7 +286,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--dataset", default="fetch_push_medium_small")
     q.add_argument("--steps", type=positive, default=5_000, help="gradient steps per method")
     q.add_argument("--episodes", type=positive, default=50, help="evaluation episodes per method")
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--seeds", type=positive, default=3, help="training seeds per method (0..N-1)")
+    q.add_argument(
+        "--jobs", type=positive, default=None, help="training processes (default: one per core)"
+    )
     q.add_argument("--no-progress", action="store_true")
     q.set_defaults(func=_quickstart)
     from laeo_algo.experiments.specs import EXPERIMENTS, SCALES

@@ -16,6 +16,8 @@ from typing import Any, Literal, TypeVar
 ActorVariant = Literal["jensen", "logsumexp"]
 GoalAverage = Literal["policy", "pre_tanh"]
 ConvImpl = Literal["auto", "xla", "im2col"]
+#: Matmul/conv input precision (see laeo_algo.networks.matmul); accumulation is always f32.
+ComputeDtype = Literal["float32", "bfloat16"]
 
 #: (features, kernel size, stride) of each conv layer; SAME padding, ReLU after every layer.
 ConvLayers = tuple[tuple[int, int, int], ...]
@@ -52,6 +54,9 @@ class ConfigMixin:
         impl = getattr(self, "conv_impl", "auto")
         if impl not in ("auto", "xla", "im2col"):
             raise ValueError(f"conv_impl must be 'auto', 'xla' or 'im2col', got {impl!r}")
+        dt = getattr(self, "compute_dtype", "float32")
+        if dt not in ("float32", "bfloat16"):
+            raise ValueError(f"compute_dtype must be 'float32' or 'bfloat16', got {dt!r}")
         if getattr(self, "steps_per_call", 1) < 1:
             raise ValueError("steps_per_call must be >= 1")
         d = getattr(self, "discount", 0.5)
@@ -92,10 +97,18 @@ class LAEOConfig(ConfigMixin):
     # "im2col": the same function computed as patch matmuls (25x faster than XLA:CPU's conv
     # gradients here); "auto": im2col on CPU, XLA convolutions on GPU/TPU.
     conv_impl: ConvImpl = "auto"
+    # Matmul and conv inputs in bf16 with f32 accumulation; parameters, optimiser state, losses,
+    # logits and log-probs stay f32 (laeo_algo.networks). See COMPUTE_DTYPE_NOTE.
+    compute_dtype: ComputeDtype = "float32"
     # Training length and how many gradient steps one jitted call runs (lax.scan).
     steps: int = 500_000
     steps_per_call: int = 10
-    num_success_examples: int | None = None  # None: every example of the pool
+    # The first N examples of the pool (nested prefixes); None: every example of the pool. The
+    # paper uses 200.
+    num_success_examples: int | None = 200
+    # Standardise state observations with train-split mean/std (laeo_algo.normalization);
+    # False is the paper's raw inputs. Images are unaffected (/255 in the torso).
+    normalize_obs: bool = True
 
     def __post_init__(self) -> None:
         if self.actor_variant not in ("jensen", "logsumexp"):
@@ -147,9 +160,11 @@ class BCConfig(ConfigMixin):
     image_batch_size: int = 256
     conv_layers: ConvLayers = NATURE_TORSO
     conv_impl: ConvImpl = "auto"
+    compute_dtype: ComputeDtype = "float32"  # as LAEOConfig.compute_dtype
     steps: int = 500_000
     steps_per_call: int = 10
     num_success_examples: int | None = None  # examples are not used; kept for a uniform fit()
+    normalize_obs: bool = True  # as LAEOConfig.normalize_obs
 
     def __post_init__(self) -> None:
         self._normalise()
@@ -182,9 +197,11 @@ class TD3BCConfig(ConfigMixin):
     image_batch_size: int = 256
     conv_layers: ConvLayers = NATURE_TORSO
     conv_impl: ConvImpl = "auto"
+    compute_dtype: ComputeDtype = "float32"  # as LAEOConfig.compute_dtype
     steps: int = 500_000
     steps_per_call: int = 10
-    num_success_examples: int | None = None
+    num_success_examples: int | None = 200  # as LAEOConfig (the oracle ignores them)
+    normalize_obs: bool = True  # as LAEOConfig.normalize_obs
 
     def __post_init__(self) -> None:
         self._normalise()
@@ -241,6 +258,8 @@ SMALL_OVERRIDES: dict[str, Any] = {
     "conv_impl": "im2col",
     "steps": 20_000,
     "steps_per_call": 50,
+    # The small datasets are small: use their whole example pool.
+    "num_success_examples": None,
 }
 
 

@@ -1,17 +1,35 @@
 """Policy evaluation in any gymnasium env that reports ``info["is_success"]``.
 
-Protocol (SPEC section 4): deterministic policy; an episode succeeds if any step succeeds; the
-result reports the rate with the episodes and reset seeds it was measured on.
+Protocol: deterministic policy; an episode succeeds if any step after a policy action succeeds;
+resets whose initial state already satisfies the task are skipped (they would count a success
+the policy did nothing for) and the next reset seed is taken in order; the result reports the
+rate with the episodes, the reset seeds it was measured on and the seeds it skipped.
+
+Reset seeds. Evaluation uses small consecutive seeds (the default first seed of training-time and
+experiment evaluation is :data:`EVAL_SEED` = 10,000). Dataset episodes are reset with 32-bit
+seeds drawn from ``SeedSequence([recipe_seed, episode])``; a test checks that no named dataset
+uses a seed in ``[EVAL_SEED, EVAL_SEED + EVAL_SEED_SPAN)``.
+
+An env may declare the reset options it is evaluated with in an ``evaluation_reset_options``
+attribute (FetchReach: ``{"start_offset": ...}``, a perturbed start, because its reset is
+otherwise deterministic and N episodes would be one trajectory).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+#: First reset seed of evaluation in training (``fit(eval_seed=)``), experiments and quickstart.
+EVAL_SEED = 10_000
+#: Width of the seed range reserved for evaluation: no named dataset resets an episode with a
+#: seed in ``[EVAL_SEED, EVAL_SEED + EVAL_SEED_SPAN)`` (the first dataset seed above 10,000 is
+#: 12,797, an episode of the FetchPush stream).
+EVAL_SEED_SPAN = 2_500
 
 
 @dataclass(frozen=True)
@@ -24,6 +42,14 @@ class EvalResult:
     episodes: int
     lengths: np.ndarray  # (episodes,) steps run
     first_success_step: np.ndarray  # (episodes,) 1-based step of the first success, -1 if none
+    # Reset seeds passed over because the initial state already satisfied the task.
+    skipped_seeds: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    reset_options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def skipped(self) -> int:
+        """How many resets were skipped as already solved."""
+        return len(self.skipped_seeds)
 
     @property
     def stderr(self) -> float:
@@ -39,7 +65,31 @@ class EvalResult:
             "episodes": self.episodes,
             "seeds": [int(s) for s in self.seeds],
             "successes": [bool(s) for s in self.successes],
+            "skipped_seeds": [int(s) for s in self.skipped_seeds],
+            "reset_options": dict(self.reset_options),
         }
+
+
+@dataclass(frozen=True)
+class SeedSummary:
+    """A metric over training seeds: mean, standard error of the mean, and every value."""
+
+    mean: float
+    stderr: float  # sample std (ddof=1) / sqrt(n); 0 for a single seed
+    values: tuple[float, ...]
+    seeds: tuple[int, ...]
+
+    @classmethod
+    def of(cls, values: Any, seeds: Any = None) -> SeedSummary:
+        v = np.asarray(values, dtype=np.float64)
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError("need one value per training seed")
+        s = tuple(range(v.size)) if seeds is None else tuple(int(x) for x in seeds)
+        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
+        return cls(float(v.mean()), se, tuple(float(x) for x in v), s)
+
+    def __str__(self) -> str:
+        return f"{self.mean:.1%} ± {self.stderr:.1%}"
 
 
 def make_env(env_id: str, **kwargs: Any) -> gym.Env:
@@ -50,23 +100,35 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env:
     return gym.make(env_id, **kwargs)
 
 
+def evaluation_reset_options(env: gym.Env) -> dict[str, Any]:
+    """The reset options ``env`` declares for evaluation (``{}`` when it declares none)."""
+    return dict(getattr(env.unwrapped, "evaluation_reset_options", None) or {})
+
+
 def evaluate(
     agent_or_policy: Any,
     env: str | gym.Env,
     episodes: int = 10,
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     *,
     max_steps: int | None = None,
+    skip_solved: bool = True,
+    reset_options: dict[str, Any] | None = None,
 ) -> EvalResult:
-    """Run ``episodes`` episodes with reset seeds ``seed, seed+1, ...``.
+    """Run ``episodes`` episodes, resetting with seeds ``seed, seed+1, ...``.
 
     ``agent_or_policy`` is anything with ``.act(obs)`` (e.g. a trained agent or a
     :class:`laeo_algo.cem.CEMPolicy`; its ``reset()``, if any, is called at the start of every
-    episode) or a callable ``obs -> action``. The env
-    is an id (made, then closed) or an env instance (left open). Episodes end at termination,
-    truncation (the env's time limit) or ``max_steps``; success is ``info["is_success"]`` after
-    any action (the reset state does not count: the policy has to reach success).
+    episode) or a callable ``obs -> action``. The env is an id (made, then closed) or an env
+    instance (left open). Episodes end at termination, truncation (the env's time limit) or
+    ``max_steps``; success is ``info["is_success"]`` after any action.
+
+    With ``skip_solved`` (default) a reset whose ``info["is_success"]`` is already true is not
+    an episode: its seed goes to ``skipped_seeds`` and the next seed is tried. ``reset_options``
+    default to the env's :func:`evaluation_reset_options`; pass ``{}`` for plain resets.
     """
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     policy: Callable[[Any], Any] = (
         agent_or_policy.act if hasattr(agent_or_policy, "act") else agent_or_policy
     )
@@ -75,14 +137,30 @@ def evaluate(
     )
     own = isinstance(env, str)
     env_obj = make_env(env) if own else env
-    seeds = np.arange(seed, seed + episodes, dtype=np.int64)
+    options = evaluation_reset_options(env_obj) if reset_options is None else dict(reset_options)
+    seeds = np.zeros(episodes, dtype=np.int64)
+    skipped: list[int] = []
     successes = np.zeros(episodes, dtype=bool)
     lengths = np.zeros(episodes, dtype=np.int64)
     first = np.full(episodes, -1, dtype=np.int64)
     space = env_obj.action_space
+    next_seed = int(seed)
+    # More skipped resets than this means the task is solved at (almost) every reset.
+    max_skips = 10 * episodes + 100
     try:
         for ep in range(episodes):
-            obs, _ = env_obj.reset(seed=int(seeds[ep]))
+            while True:
+                obs, info = env_obj.reset(seed=next_seed, options=options or None)
+                next_seed += 1
+                if not (skip_solved and bool(info.get("is_success", False))):
+                    break
+                skipped.append(next_seed - 1)
+                if len(skipped) > max_skips:
+                    raise RuntimeError(
+                        f"{len(skipped)} resets from seed {seed} already satisfy the task; "
+                        "evaluation would measure nothing (check the env's success rule)"
+                    )
+            seeds[ep] = next_seed - 1
             if callable(reset_policy):
                 reset_policy()
             t = 0
@@ -103,10 +181,12 @@ def evaluate(
         if own:
             env_obj.close()
     return EvalResult(
-        success_rate=float(successes.mean()) if episodes else float("nan"),
+        success_rate=float(successes.mean()),
         successes=successes,
         seeds=seeds,
         episodes=episodes,
         lengths=lengths,
         first_success_step=first,
+        skipped_seeds=np.asarray(skipped, dtype=np.int64),
+        reset_options=options,
     )

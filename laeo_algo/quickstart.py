@@ -1,30 +1,72 @@
 """``laeo quickstart``: the main job end to end on a small built-in default.
 
-Builds (once) a small FetchPush dataset from its recipe, fits LAEO with the ``small`` preset,
-evaluates it, and does the same for behavioural cloning with the same budget for comparison.
+Builds (once) a small FetchPush dataset from its recipe, then fits LAEO and, for comparison,
+behavioural cloning with the same budget over several training seeds, one training process per
+CPU core (:mod:`laeo_algo.parallel`), evaluates every run with the standard protocol
+(:func:`laeo_algo.evaluate`: pre-solved resets skipped, reset seeds from 10,000) and prints each
+method's mean success rate ± its standard error across training seeds, with the per-seed values.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
+
+from laeo_algo.evaluate import EVAL_SEED, SeedSummary
 
 DEFAULT_DATASET = "fetch_push_medium_small"
+METHODS = ("laeo", "bc")
 
 
 @dataclass(frozen=True)
 class QuickstartResult:
-    """Success rates of LAEO and BC, with the evaluation protocol used."""
+    """Per-seed success rates of LAEO and BC, with the protocol they were measured on."""
 
     dataset: str
     steps: int
     episodes: int
-    seed: int
-    laeo_success: float
-    laeo_stderr: float
-    bc_success: float
-    bc_stderr: float
+    seeds: tuple[int, ...]
+    success: dict[str, SeedSummary]  # method -> success rate over training seeds
+    skipped: dict[str, tuple[int, ...]]  # method -> pre-solved resets skipped, per seed
+    jobs: int
     seconds: float
+
+    @property
+    def laeo_success(self) -> float:
+        return self.success["laeo"].mean
+
+    @property
+    def bc_success(self) -> float:
+        return self.success["bc"].mean
+
+
+def fit_and_evaluate(
+    dataset: str, method: str, seed: int, steps: int, episodes: int
+) -> dict[str, Any]:
+    """One run: fit ``method`` (``small`` preset) on the named dataset and evaluate it.
+
+    Top-level so that worker processes can run it; the dataset is already built by the parent.
+    """
+    import laeo_data
+    from laeo_algo.api import fit
+    from laeo_algo.evaluate import evaluate
+
+    started = time.time()
+    data = laeo_data.load(dataset, quiet=True)
+    agent = fit(data, "small", method=method, steps=steps, seed=seed, progress=False, eval_every=0)
+    env = data.recover_env()
+    try:
+        res = evaluate(agent, env, episodes, seed=EVAL_SEED)
+    finally:
+        env.close()
+    return {
+        "method": method,
+        "seed": seed,
+        "success_rate": res.success_rate,
+        "skipped": res.skipped,
+        "seconds": time.time() - started,
+    }
 
 
 def run(
@@ -32,45 +74,68 @@ def run(
     *,
     steps: int = 5_000,
     episodes: int = 50,
-    seed: int = 0,
+    seeds: int = 3,
+    jobs: int | None = None,
     progress: bool = True,
 ) -> QuickstartResult:
-    """Build ``dataset`` if needed, fit LAEO and BC for ``steps`` each, evaluate both."""
+    """Build ``dataset`` if needed; fit and evaluate LAEO and BC for training seeds
+    ``0..seeds-1`` with ``jobs`` worker processes (default: one per available core)."""
     import laeo_data
-    from laeo_algo import evaluate, fit
+    from laeo_algo.parallel import available_cores, effective_jobs, imap_parallel
 
+    if seeds < 1 or steps < 1 or episodes < 1:
+        raise ValueError("seeds, steps and episodes must be >= 1")
     started = time.time()
     data = laeo_data.load(dataset, quiet=not progress)
     print(data.summary(), flush=True)
-    env = data.recover_env()
-    results = {}
-    for method in ("laeo", "bc"):
-        print(f"\nfitting {method.upper()} (small preset, {steps} steps, seed {seed})", flush=True)
-        agent = fit(
-            data, "small", method=method, steps=steps, seed=seed, progress=progress, eval_every=0
+    # LAEO runs take longer: queue them first so the cores stay busy to the end.
+    tasks = [(dataset, m, s, steps, episodes) for m in METHODS for s in range(seeds)]
+    n_jobs = effective_jobs(len(available_cores()) if jobs is None else jobs, len(tasks))
+    print(
+        f"\nfitting {' and '.join(m.upper() for m in METHODS)} (small preset, {steps} steps) for "
+        f"training seeds 0..{seeds - 1}: {len(tasks)} runs, {n_jobs} at a time "
+        "(one process per core)",
+        flush=True,
+    )
+    runs: dict[tuple[str, int], dict[str, Any]] = {}
+    for done, (_, out) in enumerate(imap_parallel(fit_and_evaluate, tasks, n_jobs), 1):
+        runs[(out["method"], out["seed"])] = out
+        print(
+            f"  [{done}/{len(tasks)}] {out['method'].upper():4s} seed {out['seed']}: "
+            f"{out['success_rate']:.1%} over {episodes} episodes "
+            f"({out['skipped']} pre-solved resets skipped), {out['seconds']:.0f} s",
+            flush=True,
         )
-        results[method] = evaluate(agent, env, episodes, seed=seed)
-    env.close()
+    order = range(seeds)
     return QuickstartResult(
         dataset=dataset,
         steps=steps,
         episodes=episodes,
-        seed=seed,
-        laeo_success=results["laeo"].success_rate,
-        laeo_stderr=results["laeo"].stderr,
-        bc_success=results["bc"].success_rate,
-        bc_stderr=results["bc"].stderr,
+        seeds=tuple(order),
+        success={
+            m: SeedSummary.of([runs[(m, s)]["success_rate"] for s in order], order)
+            for m in METHODS
+        },
+        skipped={m: tuple(runs[(m, s)]["skipped"] for s in order) for m in METHODS},
+        jobs=n_jobs,
         seconds=time.time() - started,
     )
 
 
 def report(result: QuickstartResult) -> str:
     """The lines the quickstart prints at the end."""
-    return (
-        f"\n{result.dataset}: any-step success over {result.episodes} evaluation episodes "
-        f"(reset seeds {result.seed}..{result.seed + result.episodes - 1}), "
-        f"{result.steps} gradient steps each, training seed {result.seed}\n"
-        f"  LAEO success rate: {result.laeo_success:.1%} ± {result.laeo_stderr:.1%} (s.e.)\n"
-        f"  BC   success rate: {result.bc_success:.1%} ± {result.bc_stderr:.1%} (s.e.)\n"
-        f"  total time {result.seconds / 60:.1f} min"
-    )
+    n = len(result.seeds)
+    lines = [
+        f"\n{result.dataset}: any-step success over {result.episodes} evaluation episodes per run "
+        f"(reset seeds from {EVAL_SEED}, pre-solved resets skipped), {result.steps} gradient "
+        f"steps per run, {n} training seeds",
+    ]
+    for method in METHODS:
+        s = result.success[method]
+        per_seed = ", ".join(f"{v:.0%}" for v in s.values)
+        lines.append(
+            f"  {method.upper():4s} success rate: {s.mean:.1%} ± {s.stderr:.1%} "
+            f"(mean ± s.e. over {n} seeds; per seed {per_seed})"
+        )
+    lines.append(f"  total time {result.seconds / 60:.1f} min with {result.jobs} processes")
+    return "\n".join(lines)

@@ -12,6 +12,7 @@ the CDF ``F(k) = (1 - g^k) / (1 - g^M)``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import flax.struct
@@ -44,12 +45,19 @@ class DeviceData:
 
 
 def device_data(
-    split: Any, examples: Any, *, use_images: bool, with_success: bool = False
+    split: Any,
+    examples: Any,
+    *,
+    use_images: bool,
+    with_success: bool = False,
+    normalizer: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> DeviceData:
     """Upload a ``laeo_data`` ``Split`` and ``SuccessExamples`` (images if ``use_images``).
 
     ``with_success`` also uploads the split's oracle ``success`` flags; only the oracle-reward
-    baseline asks for them (``split.success`` is not touched otherwise).
+    baseline asks for them (``split.success`` is not touched otherwise). ``normalizer`` (state
+    observations only) standardises the observations and the success examples once, on the
+    host, so every batch state, hindsight future and example the networks see is standardised.
     """
     lengths = np.asarray(split.lengths)
     if lengths.min(initial=1) < 1:
@@ -62,6 +70,8 @@ def device_data(
     else:
         obs = np.asarray(split.observations, dtype=np.float32)
         ex = np.asarray(examples.observations, dtype=np.float32)
+        if normalizer is not None:
+            obs, ex = normalizer(obs), normalizer(ex)
     if len(ex) == 0:
         raise ValueError("no success examples")
     if not np.all(np.isfinite(np.asarray(split.actions))):

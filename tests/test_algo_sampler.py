@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from laeo_algo.sampler import device_data, sample_batch, sample_offsets, truncated_geometric_pmf
+from laeo_algo.sampler import (
+    device_data,
+    sample_batch,
+    sample_offsets,
+    sample_transitions,
+    truncated_geometric_pmf,
+)
 from laeo_data.dataset import SuccessExamples, concat_episodes
 
 
@@ -117,3 +123,18 @@ def test_fewer_episodes_than_batch_falls_back_to_replacement() -> None:
     data, _ = _data([10] * 8)
     b = sample_batch(jax.random.PRNGKey(0), data, 64, 0.99, True)
     assert np.asarray(b.episode).shape == (64,)
+
+
+def test_transition_next_state_is_the_next_step_of_the_same_episode() -> None:
+    lengths = [1, 2, 30, 7] * 25
+    data, _ = _data(lengths)
+    b = sample_transitions(jax.random.PRNGKey(3), data, 4096)
+    obs, nxt = np.asarray(b.obs), np.asarray(b.next_obs)
+    # observation = (episode id, step): s' is step t + 1 of the same episode, never the first
+    # state of the next episode (which an off-by-one in the flat indices would give).
+    np.testing.assert_array_equal(nxt[:, 0], obs[:, 0])
+    np.testing.assert_array_equal(nxt[:, 1], obs[:, 1] + 1)
+    ep = obs[:, 0].astype(int)
+    assert np.all(obs[:, 1] < np.asarray(lengths)[ep])
+    # The last transition of an episode is sampled too (it pairs with the final observation).
+    assert np.any(obs[:, 1] == np.asarray(lengths)[ep] - 1)

@@ -10,6 +10,7 @@ from algo_helpers import GOAL, PointEnv, point_dataset
 
 import laeo_algo
 from laeo_algo.checkpoint import read_checkpoint
+from laeo_algo.errors import RunError
 from laeo_algo.train import NonFiniteLossError, train_loop
 
 TINY = laeo_algo.get_config(
@@ -73,7 +74,7 @@ def test_resume_is_bit_for_bit(ds, tmp_path) -> None:
     for a, b in zip(_leaves(full), _leaves(resumed), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # A different config refuses to resume from that checkpoint.
-    with pytest.raises(ValueError, match="cannot resume"):
+    with pytest.raises(RunError, match="cannot resume"):
         laeo_algo.fit(
             ds,
             TINY.replace(bc_coef=0.3),
@@ -143,7 +144,9 @@ def test_periodic_eval_and_progress(ds) -> None:
         ds, TINY, steps=20, eval_every=10, eval_env=PointEnv(10), eval_episodes=2, progress=True
     )
     assert [e["step"] for e in agent.log.evals] == [10, 20]
-    assert all(0.0 <= e["success_rate"] <= 1.0 for e in agent.log.evals)
+    # The last periodic evaluation is the trained agent's: the same protocol run again agrees.
+    final = laeo_algo.evaluate(agent, PointEnv(10), 2, seed=10_000)
+    assert agent.log.evals[-1]["success_rate"] == final.success_rate
 
 
 def test_evaluate_any_step_success_and_seeds() -> None:

@@ -127,9 +127,9 @@ def test_learned_reward_ranks_success_above_failures(method) -> None:
     data = point_dataset(seed=3, episodes=100, horizon=20, n_examples=20)
     agent = _fit(data, method, steps=400, config=tiny(method, steps_per_call=100))
     obs = data.train.observations
-    logits = np.asarray(agent.impl.reward_logits(agent.params, jnp.asarray(obs)))
+    logits = np.asarray(agent.impl.reward_logits(agent.params, agent.normalize(obs)))
     ex = np.asarray(
-        agent.impl.reward_logits(agent.params, jnp.asarray(data.success_examples.observations))
+        agent.impl.reward_logits(agent.params, agent.normalize(data.success_examples.observations))
     )
     failed = logits[~data.train.success]
     # AUC of success examples vs failed dataset states.
@@ -217,9 +217,10 @@ def test_gcrl_averaged_policy_is_a_valid_action(ds, average) -> None:
     assert a.shape == (5, 2) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
     assert agent.act(obs[0]).shape == (2,)
     # It is exactly the documented average over the stored success examples.
-    goals = ds.success_examples.observations
+    # (Networks see standardised observations: the stored goals are the standardised examples.)
+    goals = np.asarray(agent.normalize(ds.success_examples.observations))
     np.testing.assert_array_equal(np.asarray(agent.params["goals"]), goals)
-    o = np.repeat(obs[:1], len(goals), 0)
+    o = np.repeat(np.asarray(agent.normalize(obs[:1])), len(goals), 0)
     mu = np.asarray(
         agent.impl.actor.apply(agent.params["actor"], np.concatenate([o, goals], -1)).mean
     )
@@ -241,7 +242,10 @@ def test_every_method_trains_evaluates_resumes_and_loads(ds, method, tmp_path) -
     a = full.act(obs)
     assert a.shape == (4, 2) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
     res = laeo_algo.evaluate(loaded, PointEnv(10), episodes=2, seed=0)
-    assert res.episodes == 2 and 0.0 <= res.success_rate <= 1.0
+    same = laeo_algo.evaluate(full, PointEnv(10), episodes=2, seed=0)
+    assert res.episodes == 2 and res.success_rate == float(np.mean(res.successes))
+    np.testing.assert_array_equal(res.successes, same.successes)  # the reloaded agent acts alike
+    np.testing.assert_array_equal(res.first_success_step, same.first_success_step)
     assert all(np.isfinite(v) for k, v in full.log.metrics[-1].items() if "loss" in k)
 
 
@@ -284,3 +288,75 @@ def test_oril_and_purl_beat_bc_on_point_reaching() -> None:
         ).success_rate
     assert rates["oril"] > rates["bc"] + 0.2, rates
     assert rates["purl"] > rates["bc"], rates
+
+
+def _fixed_transitions(spec: DataSpec, b: int = 16, seed: int = 0):
+    from laeo_algo.sampler import Transitions
+
+    rng = np.random.default_rng(seed)
+    d = spec.obs_shape[0]
+    return Transitions(
+        obs=jnp.asarray(rng.standard_normal((b, d)), jnp.float32),
+        actions=jnp.asarray(rng.uniform(-1, 1, (b, spec.action_dim)), jnp.float32),
+        next_obs=jnp.asarray(rng.standard_normal((b, d)), jnp.float32),
+        next_success=None,
+    )
+
+
+def test_td3bc_actor_loss_on_a_fixed_batch() -> None:
+    """-(alpha / mean|Q|) mean Q(s, pi(s)) + mean (pi(s) - a)^2, Q the first critic head."""
+    spec = DataSpec((3,), 2, False, 4)
+    impl = AGENTS["td3bc_oracle"][0](tiny("td3bc_oracle", alpha=0.7), spec)
+    params = impl.init(jax.random.PRNGKey(0)).params
+    batch = _fixed_transitions(spec)
+    loss, metrics = impl.actor_loss(params["actor"], params["critic"], batch)
+
+    pi = np.asarray(impl.actor.apply(params["actor"], batch.obs))
+    q = np.asarray(impl.critic.apply(params["critic"], batch.obs, jnp.asarray(pi)))[0]
+    a = np.asarray(batch.actions)
+    want = -(0.7 / np.mean(np.abs(q))) * np.mean(q) + np.mean((pi - a) ** 2)
+    np.testing.assert_allclose(float(loss), want, rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["bc_mse"]), np.mean((pi - a) ** 2), rtol=1e-5)
+    # The normaliser alpha / mean|Q| is a constant of the gradient (stop_gradient): the actor
+    # gradient equals that of the same formula with lambda fixed at its value.
+    lmbda = 0.7 / np.mean(np.abs(q))
+
+    def fixed(actor_params):
+        p = impl.actor.apply(actor_params, batch.obs)
+        qq = impl.critic.apply(params["critic"], batch.obs, p)[0]
+        return -lmbda * jnp.mean(qq) + jnp.mean((p - batch.actions) ** 2)
+
+    g1 = jax.grad(lambda ap: impl.actor_loss(ap, params["critic"], batch)[0])(params["actor"])
+    g2 = jax.grad(fixed)(params["actor"])
+    for x, y in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
+
+
+def test_gcrl_actor_loss_on_a_fixed_batch() -> None:
+    """lambda NLL(a | s, g) - (1 - lambda) min_h f_h(s, a~pi(.|s, g), g), g the batch future."""
+    from laeo_algo.sampler import Batch
+
+    spec = DataSpec((3,), 2, False, 4)
+    impl = AGENTS["gcrl"][0](tiny("gcrl", bc_coef=0.3), spec)
+    params = impl.init(jax.random.PRNGKey(1)).params
+    rng = np.random.default_rng(2)
+    b = 8
+    batch = Batch(
+        obs=jnp.asarray(rng.standard_normal((b, 3)), jnp.float32),
+        actions=jnp.asarray(rng.uniform(-0.9, 0.9, (b, 2)), jnp.float32),
+        future=jnp.asarray(rng.standard_normal((b, 3)), jnp.float32),
+        episode=jnp.arange(b),
+        offset=jnp.ones(b, jnp.int32),
+    )
+    key = jax.random.PRNGKey(5)
+    loss, metrics = impl.actor_loss(params["actor"], params["critic"], batch, None, key)
+
+    dist = impl.actor.apply(params["actor"], jnp.concatenate([batch.obs, batch.future], -1))
+    a_pi = dist.sample(key)
+    nll = -np.asarray(dist.log_prob(batch.actions, impl.config.log_prob_clip))
+    # The critic's own row-wise score of (s_i, a_i, g_i), min over heads.
+    q = np.asarray(impl.score(params, batch.obs, a_pi, batch.future))
+    want = np.mean(0.3 * nll - 0.7 * q)
+    np.testing.assert_allclose(float(loss), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(float(metrics["q"]), np.mean(q), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(float(metrics["bc_nll"]), np.mean(nll), rtol=1e-5)

@@ -98,7 +98,7 @@ def test_population_score_matches_agent_critic(agent) -> None:
     obs, ex = ds.train.observations[3], ds.success_examples.observations[0]
     acts = np.random.default_rng(0).uniform(-1, 1, (7, 2)).astype(np.float32)
     fast = population_score(
-        ag.impl, ag.params, jnp.asarray(obs), jnp.asarray(acts), jnp.asarray(ex)
+        ag.impl, ag.params, ag.normalize(obs), jnp.asarray(acts), ag.normalize(ex)
     )
     np.testing.assert_allclose(
         np.asarray(fast),

@@ -83,7 +83,7 @@ def test_cem_over_randomx_critic_solves_a_multitask_drawer_task(drawer_agent, bu
 @pytest.mark.slow
 def test_critic_ranks_expert_action_above_random(drawer_agent, build_small) -> None:
     agent = drawer_agent
-    example = jnp.asarray(_example(build_small, "close"))
+    example = agent.normalize(_example(build_small, "close"))
     score = jax.jit(lambda o, a: population_score(agent.impl, agent.params, o, a, example))
     env = make_env(ENV_ID, task="close")
     try:
@@ -95,7 +95,7 @@ def test_critic_ranks_expert_action_above_random(drawer_agent, build_small) -> N
         for t in range(150):
             action = expert(obs, info)
             rand = jax.random.uniform(jax.random.fold_in(key, t), (999, 4), minval=-1, maxval=1)
-            s = np.asarray(score(jnp.asarray(obs), jnp.concatenate([action[None], rand])))
+            s = np.asarray(score(agent.normalize(obs), jnp.concatenate([action[None], rand])))
             assert np.all(np.isfinite(s))
             percentiles.append(float(np.mean(s[1:] < s[0])))
             obs, _, _, _, info = env.step(action)

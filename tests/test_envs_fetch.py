@@ -394,3 +394,36 @@ def test_bad_kwargs_list_the_valid_choices():
         env.set_sim_state(np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError, match="unknown camera"):
         env.render_state(*env.sim_state(), camera="nope")
+
+
+def test_start_offset_option_perturbs_the_reach_start_reproducibly():
+    env = gym.make("LAEO/FetchReach-v0")
+    base, _ = env.reset(seed=0)
+    plain, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(base, plain)  # the plain reset stays deterministic
+    opts = env.unwrapped.evaluation_reset_options
+    assert opts == {"start_offset": 0.03}
+    starts = np.stack([env.reset(seed=s, options=opts)[0] for s in range(30)])
+    again = np.stack([env.reset(seed=s, options=opts)[0] for s in range(30)])
+    np.testing.assert_array_equal(starts, again)  # seeded
+    moved = np.abs(starts[:, :3] - base[:3])
+    assert len(np.unique(starts[:, :3].round(6), axis=0)) == 30  # N episodes, N trajectories
+    assert moved.max() < 0.03 and moved.max() > 0.01  # a small offset, centimetres
+    assert not any(env.reset(seed=s, options=opts)[1]["is_success"] for s in range(5))
+    with pytest.raises(ValueError, match="start_offset must be in"):
+        env.reset(seed=0, options={"start_offset": -1.0})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(seed=0, options={"offset": 0.01})
+    env.close()
+
+
+def test_start_offset_leaves_the_push_block_draw_unchanged():
+    env = gym.make("LAEO/FetchPush-v0")
+    assert getattr(env.unwrapped, "evaluation_reset_options", {}) == {}
+    plain, _ = env.reset(seed=3)
+    offset, _ = env.reset(seed=3, options={"start_offset": 0.03})
+    # Block xy: the same draw (its height settles by ~0.1 mm during the two moving steps).
+    np.testing.assert_array_equal(plain[3:5], offset[3:5])
+    assert abs(plain[5] - offset[5]) < 1e-3
+    assert not np.array_equal(plain[:3], offset[:3])  # gripper moved
+    env.close()

@@ -130,7 +130,7 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
         assert payload["records"], name
         assert len(payload["records"]) == payload["planned_records"], name
         for rec in payload["records"]:
-            assert 0.0 <= rec["success_rate"] <= 1.0
+            assert rec["success_rate"] == pytest.approx(sum(rec["successes"]) / rec["episodes"])
             assert rec["episodes"] == len(rec["successes"]) >= 1
             assert len(rec["dataset_sha256"]) == 64, name
     mt = json.loads(paths["multitask"].read_text())

@@ -53,6 +53,13 @@ TASKS: dict[str, FetchTask] = {
     "push": FetchTask(MujocoFetchPushEnv, (1.4, 0.9, 0.42469975), 25, "push", has_object=True),
 }
 SUCCESS_RADIUS = 0.05  # m, 3-D distance (gripper for Reach, block for Push)
+MAX_START_OFFSET = 0.1  # m, largest reset option start_offset
+START_MOVE_STEPS = 2  # env steps that carry the gripper to a start offset
+#: FetchReach's evaluation start offset (m): its reset is deterministic, so without it N
+#: evaluation episodes would be one trajectory. It moves the gripper up to 1.9 cm per axis;
+#: measured over 200 such starts, the nearest fetch_reach_medium_small state is at most 1.1 cm
+#: away and the nearest fetch_reach_biased_small state at most 2.5 cm (docs/environments.md).
+REACH_EVAL_START_OFFSET = 0.03
 OBJECT_RANGE = 0.15  # m, block xy offset ~ U(-range, range)^2 around the initial gripper xy
 OBJECT_MIN_DIST = 0.1  # m, the block never starts closer than this to the gripper (xy)
 OBSERVATION_KINDS = ("state", "image")
@@ -256,14 +263,42 @@ class _FetchEnv(LAEOEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode: the robot at gym's initial pose, the block (Push) drawn anew."""
+        """Start an episode: the robot at gym's initial pose, the block (Push) drawn anew.
+
+        ``options={"start_offset": r}`` (metres, default 0) then moves the gripper to its
+        initial position plus about an offset drawn from ``U(-r, r)^3`` with this env's
+        ``np_random`` (after the block, so the block's draw is the same as without the option),
+        by two ordinary steps of a constant action. Datasets are collected without it; evaluation of FetchReach uses it
+        (:attr:`FetchReachEnv.evaluation_reset_options`).
+        """
         super().reset(seed=seed)
+        options = dict(options or {})
+        offset = float(options.pop("start_offset", 0.0))
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; known: ['start_offset']")
+        if not 0.0 <= offset <= MAX_START_OFFSET:
+            raise ValueError(f"start_offset must be in [0, {MAX_START_OFFSET}] m, got {offset}")
         self._reset_sim()
+        if offset > 0.0:
+            self._move_gripper(self.np_random.uniform(-offset, offset, size=3))
         return self._observe()
+
+    def _move_gripper(self, delta: np.ndarray) -> None:
+        """Move the gripper by about ``delta`` m with ordinary actions (START_MOVE_STEPS steps
+        of ``delta / (START_MOVE_STEPS * ACTION_SCALE)``): the start is then a state the
+        dynamics reach from the reset, as the first steps of a noisy dataset episode are."""
+        a = np.zeros(4, np.float32)
+        a[:3] = np.clip(delta / (START_MOVE_STEPS * ACTION_SCALE), -1.0, 1.0)
+        for _ in range(START_MOVE_STEPS):
+            self._apply_action(a)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Move the gripper by ``0.05 * action[:3]`` m (mocap); ``action[3]`` is ignored."""
-        a = check_action(action, self.action_space)
+        self._apply_action(check_action(action, self.action_space))
+        obs, info = self._observe()
+        return obs, float(info["is_success"]), False, False, info
+
+    def _apply_action(self, a: np.ndarray) -> None:
         m, d = self.model, self.data
         # gym's _set_action + mocap_set_action with cached ids (the original looks names up
         # every call): the mocap jumps to the gripper pose plus the displacement; the gripper
@@ -274,8 +309,6 @@ class _FetchEnv(LAEOEnv):
         # gym's _step_callback for a blocked gripper: pin the fingers shut, recompute.
         d.qpos[self._finger_qadr] = 0.0
         mujoco.mj_forward(m, d)
-        obs, info = self._observe()
-        return obs, float(info["is_success"]), False, False, info
 
     def _observe(self) -> tuple[np.ndarray, dict[str, Any]]:
         info: dict[str, Any] = {"is_success": self.is_success()}
@@ -347,6 +380,8 @@ class FetchReachEnv(_FetchEnv):
     """
 
     task = TASKS["reach"]
+    #: Reset options :func:`laeo_algo.evaluate` uses for this env by default.
+    evaluation_reset_options: ClassVar[dict[str, Any]] = {"start_offset": REACH_EVAL_START_OFFSET}
 
     def scripted_expert(self) -> FetchReachExpert:
         """A proportional controller that flies the gripper to the goal."""

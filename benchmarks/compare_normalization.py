@@ -1,0 +1,163 @@
+"""LAEO vs BC with and without observation standardisation, over training seeds.
+
+Every (dataset, method, normalize_obs, seed) is one run at the quickstart budget (``small``
+preset, 5,000 gradient steps) evaluated with the standard protocol (50 episodes, reset seeds from
+10,000, pre-solved resets skipped). Runs go one process per core; each finished run is appended
+to ``benchmarks/results/normalization_runs.jsonl`` at once, and a rerun skips the runs already
+there (so an interrupted measurement resumes). The table (mean ± s.e. over seeds, per-seed
+values) is printed and written to ``benchmarks/results/normalization.json``.
+
+    python benchmarks/compare_normalization.py            # 5 seeds, both datasets, 2 processes
+    python benchmarks/compare_normalization.py --seeds 3 --datasets fetch_push_medium_small
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+RESULTS = Path(__file__).resolve().parent / "results"
+DATASETS = ("fetch_push_medium_small", "fetch_reach_biased_small")
+METHODS = ("laeo", "bc")
+
+
+def run_one(dataset: str, method: str, normalize: bool, seed: int, steps: int, episodes: int):
+    """Fit and evaluate one configuration (top-level: runs in a worker process)."""
+    import laeo_data
+    from laeo_algo import evaluate, fit, get_config
+    from laeo_algo.evaluate import EVAL_SEED
+
+    started = time.time()
+    data = laeo_data.load(dataset, quiet=True)
+    cfg = get_config("small", method=method, normalize_obs=normalize)
+    agent = fit(data, cfg, method=method, steps=steps, seed=seed, progress=False, eval_every=0)
+    env = data.recover_env()
+    try:
+        res = evaluate(agent, env, episodes, seed=EVAL_SEED)
+    finally:
+        env.close()
+    last = agent.log.metrics[-1] if agent.log.metrics else {}
+    return {
+        "dataset": dataset,
+        "dataset_sha256": data.metadata.get("content_sha256"),
+        "method": method,
+        "normalize_obs": normalize,
+        "seed": seed,
+        "steps": steps,
+        "episodes": episodes,
+        "success_rate": res.success_rate,
+        "skipped_seeds": [int(s) for s in res.skipped_seeds],
+        "reset_options": res.reset_options,
+        "critic_acc": last.get("critic_acc"),
+        "compute_dtype": getattr(cfg, "compute_dtype", "float32"),
+        "seconds": round(time.time() - started, 1),
+    }
+
+
+def _key(r: dict[str, Any]) -> tuple[Any, ...]:
+    return (r["dataset"], r["method"], r["normalize_obs"], r["seed"], r["steps"], r["episodes"])
+
+
+def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown table rows (mean ± s.e. over seeds) and their JSON form."""
+    from laeo_algo.evaluate import SeedSummary
+
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in runs:
+        groups.setdefault((r["dataset"], r["method"], r["normalize_obs"]), []).append(r)
+    lines = [
+        "| dataset | method | inputs | success (mean ± s.e.) | per seed | seeds |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for (ds, method, norm), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["seed"])
+        s = SeedSummary.of([r["success_rate"] for r in rs], [r["seed"] for r in rs])
+        inputs = "standardised" if norm else "raw"
+        per_seed = " / ".join(f"{v:.0%}" for v in s.values)
+        lines.append(
+            f"| `{ds}` | {method.upper()} | {inputs} | **{s.mean:.1%} ± {s.stderr:.1%}** "
+            f"| {per_seed} | {len(rs)} |"
+        )
+        rows.append(
+            {
+                "dataset": ds,
+                "method": method,
+                "normalize_obs": norm,
+                "mean": s.mean,
+                "stderr": s.stderr,
+                "per_seed": dict(zip(s.seeds, s.values, strict=True)),
+            }
+        )
+    return "\n".join(lines), rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    from laeo_algo.parallel import imap_parallel
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--datasets", nargs="+", default=list(DATASETS))
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--steps", type=int, default=5_000)
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+
+    import laeo_data
+
+    for ds in args.datasets:  # build in the parent, once
+        laeo_data.load(ds, quiet=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = args.out / "normalization_runs.jsonl"
+    runs = (
+        [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+    )
+    done = {_key(r) for r in runs}
+    # Headline first (standardised inputs, first dataset), so a cut-short run has it.
+    tasks = [
+        (ds, m, norm, seed, args.steps, args.episodes)
+        for ds in args.datasets
+        for norm in (True, False)
+        for seed in range(args.seeds)
+        for m in METHODS
+    ]
+    todo = [t for t in tasks if (t[0], t[1], t[2], t[3], t[4], t[5]) not in done]
+    print(f"{len(tasks)} runs, {len(todo)} to do, {args.jobs} processes", flush=True)
+    started = time.time()
+    for i, (_, r) in enumerate(imap_parallel(run_one, todo, args.jobs), 1):
+        with log.open("a") as f:
+            f.write(json.dumps(r) + "\n")
+        runs.append(r)
+        print(
+            f"[{i}/{len(todo)}] {r['dataset']} {r['method']} norm={r['normalize_obs']} "
+            f"seed {r['seed']}: {r['success_rate']:.0%} ({r['seconds']:.0f} s)",
+            flush=True,
+        )
+    wanted = {t for t in tasks}
+    selected = [r for r in runs if _key(r) in wanted]
+    text, rows = table(selected)
+    print(text)
+    (args.out / "normalization.json").write_text(
+        json.dumps(
+            {
+                "command": "python benchmarks/compare_normalization.py " + " ".join(argv or []),
+                "protocol": "small preset, any-step success over "
+                f"{args.episodes} episodes per run, reset seeds from 10000, pre-solved "
+                "resets skipped; mean ± s.e. over training seeds",
+                "machine": platform.processor() or platform.machine(),
+                "wall_seconds_this_invocation": round(time.time() - started, 1),
+                "rows": rows,
+                "runs": selected,
+            },
+            indent=1,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
