@@ -113,8 +113,7 @@ def run(
         episodes=episodes,
         seeds=tuple(order),
         success={
-            m: SeedSummary.of([runs[(m, s)]["success_rate"] for s in order], order)
-            for m in METHODS
+            m: SeedSummary.of([runs[(m, s)]["success_rate"] for s in order], order) for m in METHODS
         },
         skipped={m: tuple(runs[(m, s)]["skipped"] for s in order) for m in METHODS},
         jobs=n_jobs,
