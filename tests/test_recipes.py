@@ -191,3 +191,18 @@ def test_load_builds_a_missing_named_dataset_or_says_how(tmp_path, monkeypatch):
     monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
     with pytest.raises(laeo_data.DatasetError, match="laeo-data build fetch_reach_medium_small"):
         laeo_data.load("fetch_reach_medium_small", build=False)
+
+
+def test_cli_build_is_strict_only_when_asked(monkeypatch, tmp_path):
+    from laeo_data import cli
+
+    calls = []
+
+    def fake_build(name, **kwargs):
+        calls.append(kwargs)
+        return tmp_path / f"{name}.h5"
+
+    monkeypatch.setattr(recipes, "build", fake_build)
+    assert cli.main(["build", "fetch_reach_medium_small"]) == 0
+    assert cli.main(["build", "--strict", "fetch_reach_medium_small"]) == 0
+    assert [c["strict"] for c in calls] == [False, True]
