@@ -86,6 +86,8 @@ def _record(name: str, scores: dict) -> None:
         "random_se": round(scores["random_se"], 4),
         "expert": scores["expert"],
         "expert_se": round(scores["expert_se"], 4),
+        "random_return": scores["random_return"],
+        "expert_return": scores["expert_return"],
         "episodes": scores["episodes"],
         "reset_successes": scores["reset_successes"],
         "bc_mean": old.get("bc_mean"),

@@ -32,7 +32,9 @@ class ReferenceScores:
     ``random`` and ``expert``: measured policies on the evaluation protocol; ``data``: the
     dataset's own episode success rate (its recipe's frozen rate; ``None`` where the full set
     was never built); ``bc_mean`` / ``bc_se``: behavioural cloning over training seeds (``None``
-    until measured); ``protocol``: how the numbers were measured.
+    until measured); ``protocol``: how the numbers were measured. ``random_return`` /
+    ``expert_return``: the same episodes' mean return in the env's reward (the per-step success
+    flag that Minari exports), the units of Minari's ``ref_min_score`` / ``ref_max_score``.
     """
 
     random: float
@@ -41,6 +43,8 @@ class ReferenceScores:
     bc_mean: float | None
     bc_se: float | None
     protocol: str
+    random_return: float | None = None
+    expert_return: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The fields as a JSON-able dict."""
@@ -64,6 +68,8 @@ def reference_scores(name: str | recipes.Recipe) -> ReferenceScores:
         bc_mean=stored.get("bc_mean"),
         bc_se=stored.get("bc_se"),
         protocol=str(stored.get("protocol", "")),
+        random_return=stored.get("random_return"),
+        expert_return=stored.get("expert_return"),
     )
 
 
@@ -120,8 +126,11 @@ def _info_tap(env: Any) -> Any:
             super().__init__(inner)
             self.last_info: dict[str, Any] = {}
             self.reset_successes = 0  # resets whose initial state already satisfies the task
+            self.returns: list[float] = []  # summed reward of every episode that took a step
+            self._steps, self._return = 0, 0.0
 
         def reset(self, **kwargs):
+            self.flush()
             obs, info = self.env.reset(**kwargs)
             self.last_info = info
             self.reset_successes += bool(info.get("is_success", False))
@@ -130,7 +139,14 @@ def _info_tap(env: Any) -> Any:
         def step(self, action):
             obs, reward, terminated, truncated, info = self.env.step(action)
             self.last_info = info
+            self._steps += 1
+            self._return += float(reward)
             return obs, reward, terminated, truncated, info
+
+        def flush(self) -> None:
+            if self._steps:  # a reset skipped by the evaluator took no step
+                self.returns.append(self._return)
+            self._steps, self._return = 0, 0.0
 
     return InfoTap(env)
 
@@ -162,6 +178,10 @@ def measure(
         out[label] = result.success_rate
         out[f"{label}_se"] = result.stderr
         out["reset_successes"] = int(env.reset_successes)
+        env.flush()
+        # Mean episode return in the env's reward (the success flag per step, as exported to
+        # Minari), for Minari's ref_min_score / ref_max_score.
+        out[f"{label}_return"] = float(np.mean(env.returns)) if env.returns else 0.0
         # Newer protocol versions skip already-solved resets and may pass reset options.
         seen = getattr(result, "skipped_seeds", None)
         skipped[label] = None if seen is None else [int(x) for x in seen]
