@@ -1,12 +1,22 @@
-"""Training throughput of LAEO: gradient steps/s, XLA FLOPs per step, fraction of matmul peak.
+"""Training throughput of LAEO, float32 vs bfloat16 matmuls: steps/s, GFLOP/s, fraction of peak.
 
-    python benchmarks/bench_train.py                 # default table (a few minutes on 2 cores)
-    python benchmarks/bench_train.py --only small-state --seconds 5
+    python benchmarks/bench_train.py                 # default table (several minutes on 2 cores)
+    python benchmarks/bench_train.py --only small-state --seconds 5 --no-jobs
 
 Writes benchmarks/results/bench_train.json. Synthetic data (random states / uint8 images with
 50-step episodes) so the benchmark needs no dataset; the sampler and every loss term run exactly
-as in training. The peak is a large float32 ``jnp.dot`` timed in the same process, so the
-fraction is robust to what the machine is doing; background load still lowers both.
+as in training.
+
+Every case runs twice, ``compute_dtype="float32"`` (the f32 baseline) and ``"bfloat16"``
+(bf16 inputs, f32 accumulation), and the two programs are timed *interleaved* (one call of each
+in turn), so a load change on a shared machine hits both alike; the ratio is the median of the
+per-round ratios. Each dtype's fraction of peak is against its own peak, both measured in this
+process: a 2048^3 f32 ``jnp.dot`` and the same product with bf16 inputs and f32 output
+(``preferred_element_type``). ``--jobs`` (on by default) also times two small-state training
+seeds run one after the other in this process (``--jobs 1``: one process using every core)
+against two worker processes of :func:`laeo_algo.parallel.run_parallel` (``--jobs 2``: one
+pinned one-thread process per core), and once more unpinned (XLA thread flags only), and
+reports seeds per hour.
 """
 
 from __future__ import annotations
@@ -26,12 +36,14 @@ import numpy as np
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.config import get_config
+from laeo_algo.parallel import run_parallel
 from laeo_algo.sampler import DeviceData
 from laeo_algo.train import run_steps
 
 RESULTS = Path(__file__).parent / "results" / "bench_train.json"
+DTYPES = ("float32", "bfloat16")
 
-#: name -> (preset, overrides, is_image)
+#: name -> (preset, overrides, is_image); each case runs in both DTYPES.
 CASES: dict[str, tuple[str, dict[str, Any], bool]] = {
     "paper-state": ("paper", {}, False),
     "small-state": ("small", {}, False),
@@ -40,7 +52,7 @@ CASES: dict[str, tuple[str, dict[str, Any], bool]] = {
     "paper-image-im2col": ("paper", {"conv_impl": "im2col", "steps_per_call": 2}, True),
     "small-image": ("small", {}, True),
 }
-DEFAULT = ["paper-state", "small-state", "paper-image-xla", "paper-image-im2col", "small-image"]
+DEFAULT = ["paper-state", "small-state", "paper-image-im2col", "small-image"]
 
 
 def synthetic_data(
@@ -73,10 +85,16 @@ def synthetic_data(
     )
 
 
-def matmul_peak(n: int = 2048, seconds: float = 2.0) -> float:
-    """Best float32 GFLOP/s of an n x n x n jnp.dot over repeated timings."""
+def matmul_peak(dtype: str, n: int = 2048, seconds: float = 2.0) -> float:
+    """Best GFLOP/s of an n^3 product over repeated timings: f32, or bf16 in / f32 out."""
     a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
+    if dtype == "bfloat16":
+        a = a.astype(jnp.bfloat16)
+    f = jax.jit(
+        lambda x: jax.lax.dot_general(
+            x, x, (((1,), (0,)), ((), ())), preferred_element_type=jnp.float32
+        )
+    )
     f(a).block_until_ready()
     best, t_end = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < t_end:
@@ -95,41 +113,95 @@ def flops_per_step(agent: LAEOAgent, state: Any, data: DeviceData) -> float:
     return float(cost.get("flops", float("nan")))
 
 
-def bench_case(name: str, seconds: float) -> dict[str, Any]:
-    preset, overrides, is_image = CASES[name]
-    cfg = get_config(preset, **overrides)
-    data = synthetic_data(is_image)
-    agent = LAEOAgent(cfg, DataSpec.from_data(data))
-    state = agent.init(jax.random.PRNGKey(0))
-    flops = flops_per_step(agent, state, data)
-    n = cfg.steps_per_call
-    t0 = time.perf_counter()
-    state, m = run_steps(agent, state, data, n)  # compile + first call
-    jax.block_until_ready(m)
-    compile_s = time.perf_counter() - t0
-    calls, t0 = 0, time.perf_counter()
-    while True:
-        state, m = run_steps(agent, state, data, n)
+class _Runner:
+    """One compiled training program (a case in one dtype) and its timed calls."""
+
+    def __init__(self, name: str, dtype: str, data: DeviceData) -> None:
+        preset, overrides, _ = CASES[name]
+        self.cfg = get_config(preset, **{**overrides, "compute_dtype": dtype})
+        self.agent = LAEOAgent(self.cfg, DataSpec.from_data(data))
+        self.state = self.agent.init(jax.random.PRNGKey(0))
+        self.data, self.n = data, self.cfg.steps_per_call
+        self.flops = flops_per_step(self.agent, self.state, data)
+        t0 = time.perf_counter()
+        self.call()  # compile + first call
+        self.compile_s = time.perf_counter() - t0
+        self.times: list[float] = []
+        self.finite = True
+
+    def call(self) -> float:
+        t0 = time.perf_counter()
+        self.state, m = run_steps(self.agent, self.state, self.data, self.n)
         jax.block_until_ready(m)
-        calls += 1
-        if time.perf_counter() - t0 >= seconds and calls >= 2:
-            break
-    dt = time.perf_counter() - t0
-    sps = calls * n / dt
-    return {
-        "case": name,
-        "preset": preset,
-        "overrides": overrides,
-        "image": is_image,
-        "batch": cfg.batch_for(is_image),
-        "steps_per_call": n,
-        "steps_per_s": sps,
-        "gflop_per_step": flops / 1e9,
-        "gflop_per_s": sps * flops / 1e9,
-        "compile_s": compile_s,
-        "timed_steps": calls * n,
-        "loss_finite": bool(np.isfinite(np.asarray(m["critic_loss"])).all()),
-    }
+        self.finite = bool(np.isfinite(np.asarray(m["critic_loss"])).all())
+        return time.perf_counter() - t0
+
+
+def bench_case(name: str, seconds: float) -> list[dict[str, Any]]:
+    """Both dtypes of a case, timed interleaved for about ``seconds`` each."""
+    preset, overrides, is_image = CASES[name]
+    data = synthetic_data(is_image)
+    runners = [_Runner(name, dt, data) for dt in DTYPES]
+    rounds: list[list[float]] = []
+    t_end = time.perf_counter() + 2 * seconds
+    while time.perf_counter() < t_end or len(rounds) < 3:
+        rounds.append([r.call() for r in runners])
+    t = np.asarray(rounds)  # (rounds, dtypes) seconds per call
+    rows = []
+    for j, r in enumerate(runners):
+        sps = r.n / float(np.median(t[:, j]))
+        rows.append(
+            {
+                "case": name,
+                "dtype": DTYPES[j],
+                "preset": preset,
+                "overrides": overrides,
+                "image": is_image,
+                "batch": r.cfg.batch_for(is_image),
+                "steps_per_call": r.n,
+                "steps_per_s": sps,
+                "gflop_per_step": r.flops / 1e9,
+                "gflop_per_s": sps * r.flops / 1e9,
+                "compile_s": r.compile_s,
+                "timed_steps": len(rounds) * r.n,
+                "loss_finite": r.finite,
+                # median over rounds of (f32 time / this dtype's time), measured side by side
+                "speedup_vs_float32": float(np.median(t[:, 0] / t[:, j])),
+            }
+        )
+    return rows
+
+
+def train_seed(seed: int, steps: int) -> float:
+    """Train one small-state LAEO seed for ``steps`` steps (synthetic data); returns seconds.
+
+    Top level so that :func:`run_parallel` workers can import it.
+    """
+    t0 = time.perf_counter()
+    data = synthetic_data(False, seed=seed)
+    cfg = get_config("small")
+    agent = LAEOAgent(cfg, DataSpec.from_data(data))
+    state = agent.init(jax.random.PRNGKey(seed))
+    for _ in range(steps // cfg.steps_per_call):
+        state, m = run_steps(agent, state, data, cfg.steps_per_call)
+    jax.block_until_ready(m)
+    return time.perf_counter() - t0
+
+
+def bench_jobs(steps: int, seeds: int = 2) -> dict[str, Any]:
+    """Seeds per hour of ``seeds`` small-state runs: in this process vs worker processes."""
+    out: dict[str, Any] = {"steps_per_seed": steps, "seeds": seeds, "preset": "small"}
+    args = [(s, steps) for s in range(seeds)]
+    for label, jobs, pin in (("jobs1", 1, True), ("jobs2", 2, True), ("jobs2_unpinned", 2, False)):
+        t0 = time.perf_counter()
+        run_parallel(train_seed, args, jobs, pin=pin)
+        wall = time.perf_counter() - t0
+        out[label] = {"wall_s": wall, "seeds_per_hour": seeds * 3600 / wall}
+    out["jobs2_vs_jobs1"] = out["jobs2"]["seeds_per_hour"] / out["jobs1"]["seeds_per_hour"]
+    out["unpinned_vs_jobs1"] = (
+        out["jobs2_unpinned"]["seeds_per_hour"] / out["jobs1"]["seeds_per_hour"]
+    )
+    return out
 
 
 def main() -> None:
@@ -137,43 +209,62 @@ def main() -> None:
     ap.add_argument(
         "--only", nargs="*", choices=sorted(CASES), help="cases to run (default: all default cases)"
     )
-    ap.add_argument(
-        "--seconds", type=float, default=20.0, help="timed seconds per case (after compile)"
-    )
+    ap.add_argument("--seconds", type=float, default=20.0, help="timed seconds per case and dtype")
+    ap.add_argument("--jobs-steps", type=int, default=3000, help="steps per seed of --jobs runs")
+    ap.add_argument("--no-jobs", action="store_true", help="skip the --jobs 1 vs 2 measurement")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
-    peak_before = matmul_peak()
+    peaks = {dt: matmul_peak(dt) for dt in DTYPES}
     rows = []
     for name in args.only or DEFAULT:
-        rows.append(bench_case(name, args.seconds))
-        r = rows[-1]
-        print(
-            f"  {name}: {r['steps_per_s']:.2f} steps/s, {r['gflop_per_step']:.2f} GFLOP/step",
-            flush=True,
-        )
-    peak = max(peak_before, matmul_peak())
+        rows.extend(bench_case(name, args.seconds))
+        for r in rows[-2:]:
+            print(
+                f"  {name} {r['dtype']}: {r['steps_per_s']:.2f} steps/s "
+                f"({r['speedup_vs_float32']:.2f}x f32), {r['gflop_per_step']:.2f} GFLOP/step",
+                flush=True,
+            )
+    for dt in DTYPES:
+        peaks[dt] = max(peaks[dt], matmul_peak(dt))
     for r in rows:
-        r["fraction_of_peak"] = r["gflop_per_s"] / peak
-    header = f"{'case':<20} {'batch':>5} {'steps/s':>9} {'GFLOP/step':>11} {'GFLOP/s':>8} {'% peak':>7} {'compile s':>9}"
+        r["fraction_of_peak"] = r["gflop_per_s"] / peaks[r["dtype"]]
+    jobs = None if args.no_jobs else bench_jobs(args.jobs_steps)
     print(
-        f"\nfloat32 matmul peak (2048^3 jnp.dot, best of runs): {peak:.1f} GFLOP/s on {os.cpu_count()} CPUs, {jax.devices()[0].platform}"
+        f"\nmatmul peaks (2048^3, best of runs): f32 {peaks['float32']:.0f} GFLOP/s, "
+        f"bf16-in/f32-out {peaks['bfloat16']:.0f} GFLOP/s; {os.cpu_count()} CPUs, "
+        f"{jax.devices()[0].platform}, load average {os.getloadavg()[0]:.1f}"
+    )
+    header = (
+        f"{'case':<20} {'dtype':<9} {'batch':>5} {'steps/s':>9} {'x f32':>6} {'GFLOP/step':>11} "
+        f"{'GFLOP/s':>8} {'% peak':>7} {'compile s':>9}"
     )
     print(header)
     print("-" * len(header))
     for r in rows:
         print(
-            f"{r['case']:<20} {r['batch']:>5} {r['steps_per_s']:>9.2f} {r['gflop_per_step']:>11.2f} "
+            f"{r['case']:<20} {r['dtype']:<9} {r['batch']:>5} {r['steps_per_s']:>9.2f} "
+            f"{r['speedup_vs_float32']:>6.2f} {r['gflop_per_step']:>11.2f} "
             f"{r['gflop_per_s']:>8.1f} {100 * r['fraction_of_peak']:>6.1f}% {r['compile_s']:>9.1f}"
+        )
+    if jobs:
+        print(
+            f"\n{jobs['seeds']} small-state seeds x {jobs['steps_per_seed']} steps: "
+            f"--jobs 1 {jobs['jobs1']['seeds_per_hour']:.0f} seeds/h, "
+            f"--jobs 2 {jobs['jobs2']['seeds_per_hour']:.0f} seeds/h "
+            f"({jobs['jobs2_vs_jobs1']:.2f}x), unpinned 2 workers "
+            f"{jobs['jobs2_unpinned']['seeds_per_hour']:.0f} seeds/h ({jobs['unpinned_vs_jobs1']:.2f}x)"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     report = {
-        "peak_gflop_per_s": peak,
+        "peak_gflop_per_s": peaks,
         "device": str(jax.devices()[0]),
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
         "platform": platform.platform(),
         "load_average": os.getloadavg(),
+        "note": "shared machine: other jobs ran during the measurement; ratios are side by side",
         "cases": rows,
+        "jobs": jobs,
     }
     args.out.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {args.out}")

@@ -4,6 +4,14 @@ TD3 Q-critic and the reward classifier of ORIL/PURL.
 Conventions: observations are either float state vectors ``(..., d)`` or uint8 images
 ``(..., H, W, C)``; images stay uint8 until the torso divides them by 255, so the dataset lives
 on the device at a quarter of the float32 size.
+
+Mixed precision (``compute_dtype="bfloat16"``): every Dense and conv matmul casts its inputs
+and weights to bfloat16 and accumulates in float32 (``preferred_element_type``), forward and
+backward (:func:`matmul`). Parameters, gradients, biases, activations between layers, LayerNorm,
+the critic's inner products, logits, log-probs and everything after them stay float32. A bf16
+matmul that also *outputs* bf16 (``flax.linen.Dense(dtype=bfloat16)``) is slower than float32
+on XLA:CPU; bf16-in / f32-out runs on the CPU's bf16 matrix units (AMX / AVX512-BF16) and on a
+GPU's tensor cores alike.
 """
 
 from __future__ import annotations
@@ -15,10 +23,82 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.config import ConvLayers
+from laeo_algo.config import ComputeDtype, ConvLayers
 
 glorot = nn.initializers.glorot_uniform()
 zeros = nn.initializers.zeros
+
+
+def _bf16_dot(x: jax.Array, w: jax.Array, dims: tuple[tuple[int, ...], ...]) -> jax.Array:
+    return jax.lax.dot_general(
+        x.astype(jnp.bfloat16),
+        w.astype(jnp.bfloat16),
+        (dims, ((), ())),
+        preferred_element_type=jnp.float32,
+    )
+
+
+@jax.custom_vjp
+def _bf16_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
+    return _bf16_dot(x, w, ((1,), (0,)))
+
+
+def _bf16_matmul_fwd(x: jax.Array, w: jax.Array) -> tuple[jax.Array, tuple[jax.Array, ...]]:
+    xb, wb = x.astype(jnp.bfloat16), w.astype(jnp.bfloat16)
+    # Zero-size marker arrays carry the input dtypes (residuals must be arrays).
+    marks = (jnp.zeros((0,), x.dtype), jnp.zeros((0,), w.dtype))
+    return _bf16_dot(xb, wb, ((1,), (0,))), (xb, wb, *marks)
+
+
+def _bf16_matmul_bwd(res: tuple[jax.Array, ...], g: jax.Array) -> tuple[jax.Array, jax.Array]:
+    # jax's own transpose of a bf16 x bf16 -> f32 dot multiplies the f32 cotangent by an
+    # upcast operand, i.e. runs the backward GEMMs in f32; cast the cotangent down instead.
+    xb, wb, x_mark, w_mark = res
+    gb = g.astype(jnp.bfloat16)
+    dx = _bf16_dot(gb, wb, ((1,), (1,)))
+    # dw = x^T g: XLA:CPU's bf16 GEMM (YNNPACK) takes no lhs contracted on its leading axis and
+    # falls back to an f32 Eigen GEMM (3-6x slower here). A physical transpose, which the
+    # barrier keeps XLA from folding back into the dot, makes it a plain (N, N) GEMM.
+    xt = jax.lax.optimization_barrier(xb.T.reshape(-1)).reshape(xb.shape[1], xb.shape[0])
+    dw = _bf16_dot(xt, gb, ((1,), (0,)))
+    return dx.astype(x_mark.dtype), dw.astype(w_mark.dtype)
+
+
+_bf16_matmul.defvjp(_bf16_matmul_fwd, _bf16_matmul_bwd)
+
+
+def matmul(x: jax.Array, w: jax.Array, compute_dtype: ComputeDtype = "float32") -> jax.Array:
+    """``x @ w`` for ``x (..., K)`` and ``w (K, N)``, in ``compute_dtype`` with f32 results.
+
+    ``"float32"`` is exactly ``flax.linen.Dense``'s product. ``"bfloat16"`` rounds both operands
+    to bf16 and accumulates in f32, in the forward pass and in both backward GEMMs (the
+    cotangent is rounded to bf16, the gradients come back in the operands' dtypes).
+    """
+    if compute_dtype == "float32":
+        return jax.lax.dot_general(x, w, (((x.ndim - 1,), (0,)), ((), ())))
+    if compute_dtype != "bfloat16":
+        raise ValueError(f"compute_dtype must be 'float32' or 'bfloat16', got {compute_dtype!r}")
+    lead = x.shape[:-1]
+    y = _bf16_matmul(x.reshape(-1, x.shape[-1]), w)
+    return y.reshape((*lead, w.shape[-1]))
+
+
+class Dense(nn.Module):
+    """``flax.linen.Dense`` (same parameter names, shapes and init) with a ``compute_dtype``.
+
+    Parameters stay float32; see :func:`matmul` for the bf16 product.
+    """
+
+    features: int
+    compute_dtype: ComputeDtype = "float32"
+    kernel_init: nn.initializers.Initializer = glorot
+    bias_init: nn.initializers.Initializer = zeros
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", self.kernel_init, (x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", self.bias_init, (self.features,), jnp.float32)
+        return matmul(x, kernel, self.compute_dtype) + bias
 
 
 class MLP(nn.Module):
@@ -31,11 +111,12 @@ class MLP(nn.Module):
     features: Sequence[int]
     activate_final: bool = False
     layer_norm: bool = False
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, width in enumerate(self.features):
-            x = nn.Dense(width, kernel_init=glorot, bias_init=zeros)(x)
+            x = Dense(width, self.compute_dtype)(x)
             if i + 1 < len(self.features) or self.activate_final:
                 if self.layer_norm:
                     x = nn.LayerNorm()(x)
@@ -50,14 +131,24 @@ def _same_pads(size: int, kernel: int, stride: int) -> tuple[int, int]:
     return total // 2, total - total // 2
 
 
-def conv_im2col(x: jax.Array, kernel: jax.Array, bias: jax.Array, stride: int) -> jax.Array:
+def conv_im2col(
+    x: jax.Array,
+    kernel: jax.Array,
+    bias: jax.Array,
+    stride: int,
+    compute_dtype: ComputeDtype = "float32",
+) -> jax.Array:
     """SAME-padded NHWC convolution computed as strided slices + one matmul.
 
     Mathematically identical to ``lax.conv_general_dilated`` with an HWIO kernel, but XLA:CPU
-    runs it as a large GEMM, several times faster than its direct convolution kernels.
+    runs it as a large GEMM, several times faster than its direct convolution kernels. With
+    bf16 the input is rounded to bf16 before the patches are cut, so the patch tensor (k*k times
+    the input) and its gradient move half the bytes; the GEMM accumulates in f32.
     """
     k = kernel.shape[0]
     _, h, w, c = x.shape
+    if compute_dtype == "bfloat16":
+        x = x.astype(jnp.bfloat16)
     (pt, pb), (pl, pr) = _same_pads(h, k, stride), _same_pads(w, k, stride)
     x = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
     oh, ow = -(-h // stride), -(-w // stride)
@@ -68,7 +159,27 @@ def conv_im2col(x: jax.Array, kernel: jax.Array, bias: jax.Array, stride: int) -
         for dx in range(k)
     ]
     patches = jnp.concatenate(cols, axis=-1)
-    return patches @ kernel.reshape(k * k * c, -1) + bias
+    return matmul(patches, kernel.reshape(k * k * c, -1), compute_dtype) + bias
+
+
+def conv_xla(
+    x: jax.Array,
+    kernel: jax.Array,
+    bias: jax.Array,
+    stride: int,
+    compute_dtype: ComputeDtype = "float32",
+) -> jax.Array:
+    """SAME-padded NHWC convolution by ``lax.conv_general_dilated`` (the GPU/TPU kernel).
+
+    With bf16 the convolution takes and gives bf16 (cuDNN and TPUs accumulate in f32 inside);
+    the result is cast back to f32 before the bias.
+    """
+    if compute_dtype == "bfloat16":
+        x, kernel = x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16)
+    y = jax.lax.conv_general_dilated(
+        x, kernel, (stride, stride), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+    return y.astype(jnp.float32) + bias
 
 
 class ConvTorso(nn.Module):
@@ -76,6 +187,7 @@ class ConvTorso(nn.Module):
 
     layers: ConvLayers
     impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -84,26 +196,14 @@ class ConvTorso(nn.Module):
         impl = self.impl
         if impl == "auto":  # same function either way; pick the fast kernel for the backend
             impl = "im2col" if jax.default_backend() == "cpu" else "xla"
+        conv = conv_im2col if impl == "im2col" else conv_xla
         for i, (feat, k, s) in enumerate(self.layers):
-            if impl == "im2col":
-                kern = self.param(
-                    f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat)
-                )
-                bias = self.param(f"conv{i}_bias", zeros, (feat,))
-                x = conv_im2col(x, kern, bias, s)
-            else:
-                # Same parameter names/shapes as the im2col path, so the two are interchangeable.
-                kern = self.param(
-                    f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat)
-                )
-                bias = self.param(f"conv{i}_bias", zeros, (feat,))
-                x = (
-                    jax.lax.conv_general_dilated(
-                        x, kern, (s, s), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
-                    )
-                    + bias
-                )
-            x = nn.relu(x)
+            # Same parameter names/shapes for every implementation: they are interchangeable.
+            kern = self.param(
+                f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat)
+            )
+            bias = self.param(f"conv{i}_bias", zeros, (feat,))
+            x = nn.relu(conv(x, kern, bias, s, self.compute_dtype))
         return x.reshape((*lead, -1))
 
 
@@ -112,15 +212,21 @@ class Encoder(nn.Module):
 
     conv_layers: ConvLayers | None = None
     conv_impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         if self.conv_layers is None:
             return x.astype(jnp.float32)
-        return ConvTorso(self.conv_layers, self.conv_impl)(x)
+        return ConvTorso(self.conv_layers, self.conv_impl, self.compute_dtype)(x)
 
 
-def _heads(num: int, features: Sequence[int], layer_norm: bool = False) -> nn.Module:
+def _heads(
+    num: int,
+    features: Sequence[int],
+    layer_norm: bool = False,
+    compute_dtype: ComputeDtype = "float32",
+) -> nn.Module:
     """``num`` independent MLPs evaluated as one batched matmul (params stacked on axis 0)."""
     stacked = nn.vmap(
         MLP,
@@ -130,7 +236,7 @@ def _heads(num: int, features: Sequence[int], layer_norm: bool = False) -> nn.Mo
         out_axes=0,
         axis_size=num,
     )
-    return stacked(features=tuple(features), layer_norm=layer_norm)
+    return stacked(features=tuple(features), layer_norm=layer_norm, compute_dtype=compute_dtype)
 
 
 class ContrastiveCritic(nn.Module):
@@ -146,11 +252,13 @@ class ContrastiveCritic(nn.Module):
     num_critics: int = 2
     conv_layers: ConvLayers | None = None
     conv_impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     def setup(self) -> None:
-        self.encoder = Encoder(self.conv_layers, self.conv_impl)
-        self.phi_net = _heads(self.num_critics, (*self.hidden, self.repr_dim))
-        self.psi_net = _heads(self.num_critics, (*self.hidden, self.repr_dim))
+        dt = self.compute_dtype
+        self.encoder = Encoder(self.conv_layers, self.conv_impl, dt)
+        self.phi_net = _heads(self.num_critics, (*self.hidden, self.repr_dim), compute_dtype=dt)
+        self.psi_net = _heads(self.num_critics, (*self.hidden, self.repr_dim), compute_dtype=dt)
 
     def _tile(self, x: jax.Array) -> jax.Array:
         return jnp.broadcast_to(x, (self.num_critics, *x.shape))
@@ -202,12 +310,14 @@ class Actor(nn.Module):
     min_std: float = 0.1
     conv_layers: ConvLayers | None = None
     conv_impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> TanhGaussian:
-        h = Encoder(self.conv_layers, self.conv_impl)(obs)
-        h = MLP(tuple(self.hidden), activate_final=True)(h)
-        out = nn.Dense(2 * self.action_dim, kernel_init=glorot, bias_init=zeros)(h)
+        dt = self.compute_dtype
+        h = Encoder(self.conv_layers, self.conv_impl, dt)(obs)
+        h = MLP(tuple(self.hidden), activate_final=True, compute_dtype=dt)(h)
+        out = Dense(2 * self.action_dim, dt)(h)
         mean, raw_std = jnp.split(out, 2, axis=-1)
         return TanhGaussian(mean, nn.softplus(raw_std) + self.min_std)
 
@@ -219,12 +329,14 @@ class DeterministicActor(nn.Module):
     action_dim: int
     conv_layers: ConvLayers | None = None
     conv_impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        h = Encoder(self.conv_layers, self.conv_impl)(obs)
-        h = MLP(tuple(self.hidden), activate_final=True)(h)
-        return jnp.tanh(nn.Dense(self.action_dim, kernel_init=glorot, bias_init=zeros)(h))
+        dt = self.compute_dtype
+        h = Encoder(self.conv_layers, self.conv_impl, dt)(obs)
+        h = MLP(tuple(self.hidden), activate_final=True, compute_dtype=dt)(h)
+        return jnp.tanh(Dense(self.action_dim, dt)(h))
 
 
 class QCritic(nn.Module):
@@ -238,13 +350,15 @@ class QCritic(nn.Module):
     layer_norm: bool = True
     conv_layers: ConvLayers | None = None
     conv_impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        h = Encoder(self.conv_layers, self.conv_impl)(obs)
+        dt = self.compute_dtype
+        h = Encoder(self.conv_layers, self.conv_impl, dt)(obs)
         x = jnp.concatenate([h, action], axis=-1)
         x = jnp.broadcast_to(x, (self.num_critics, *x.shape))
-        q = _heads(self.num_critics, (*self.hidden, 1), self.layer_norm)(x)
+        q = _heads(self.num_critics, (*self.hidden, 1), self.layer_norm, dt)(x)
         return q[..., 0]
 
 
@@ -254,8 +368,10 @@ class RewardClassifier(nn.Module):
     hidden: Sequence[int]
     conv_layers: ConvLayers | None = None
     conv_impl: str = "auto"
+    compute_dtype: ComputeDtype = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        h = Encoder(self.conv_layers, self.conv_impl)(obs)
-        return MLP((*self.hidden, 1))(h)[..., 0]
+        dt = self.compute_dtype
+        h = Encoder(self.conv_layers, self.conv_impl, dt)(obs)
+        return MLP((*self.hidden, 1), compute_dtype=dt)(h)[..., 0]

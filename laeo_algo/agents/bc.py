@@ -30,6 +30,7 @@ class BCAgent(AgentBase):
             min_std=config.min_std,
             conv_layers=config.conv_layers if spec.is_image else None,
             conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
         )
         self.actor_opt = optax.adam(config.actor_lr, eps=config.adam_eps)
         self.batch_size = config.batch_for(spec.is_image)

@@ -92,6 +92,7 @@ class LAEOAgent(AgentBase):
             num_critics=config.num_critics,
             conv_layers=conv,
             conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
         )
         self.actor = Actor(
             hidden=config.actor_hidden,
@@ -99,6 +100,7 @@ class LAEOAgent(AgentBase):
             min_std=config.min_std,
             conv_layers=conv,
             conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
         )
         self.critic_opt = optax.adam(config.critic_lr, eps=config.adam_eps)
         self.actor_opt = optax.adam(config.actor_lr, eps=config.adam_eps)

@@ -39,6 +39,7 @@ class ClassifierRewardAgent(TD3BCAgent):
             hidden=config.reward_hidden,
             conv_layers=config.conv_layers if spec.is_image else None,
             conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
         )
         self.reward_opt = optax.adam(config.reward_lr, eps=config.adam_eps)
 

@@ -45,12 +45,14 @@ class TD3BCAgent(AgentBase):
             layer_norm=config.layer_norm,
             conv_layers=conv,
             conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
         )
         self.actor = DeterministicActor(
             hidden=config.actor_hidden,
             action_dim=spec.action_dim,
             conv_layers=conv,
             conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
         )
         self.critic_opt = optax.adam(config.critic_lr, eps=config.adam_eps)
         self.actor_opt = optax.adam(config.actor_lr, eps=config.adam_eps)
