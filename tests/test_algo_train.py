@@ -156,7 +156,11 @@ def test_evaluate_any_step_success_and_seeds() -> None:
 
     res = laeo_algo.evaluate(toward_goal, PointEnv(40), episodes=6, seed=5)
     assert res.success_rate == 1.0 and res.episodes == 6
-    assert list(res.seeds) == [5, 6, 7, 8, 9, 10] and res.successes.dtype == bool
+    # Consecutive seeds from 5, minus any whose start is already inside the goal disc.
+    used = sorted([*res.seeds, *res.skipped_seeds])
+    assert used == list(range(5, 5 + 6 + res.skipped)) and res.successes.dtype == bool
+    plain = laeo_algo.evaluate(toward_goal, PointEnv(40), episodes=6, seed=5, skip_solved=False)
+    assert list(plain.seeds) == [5, 6, 7, 8, 9, 10]
     assert np.all(res.first_success_step >= 1) and np.all(res.lengths == 40)
     still = laeo_algo.evaluate(lambda o: np.zeros(2), PointEnv(5), episodes=3, seed=0)
     again = laeo_algo.evaluate(lambda o: np.zeros(2), PointEnv(5), episodes=3, seed=0)
@@ -211,3 +215,27 @@ def test_cli_eval(ds, tmp_path, capsys) -> None:
     )
     out = capsys.readouterr().out
     assert "success_rate" in out and (tmp_path / "r.json").exists()
+
+
+def test_fit_without_config_picks_the_preset_by_backend(ds, capsys, monkeypatch) -> None:
+    from laeo_algo import api
+
+    assert api.default_preset()[0] == "small"  # these tests run JAX on the CPU
+    monkeypatch.setattr(api.jax, "default_backend", lambda: "gpu")
+    assert api.default_preset() == ("paper", "JAX runs on gpu")
+    monkeypatch.undo()
+    agent = laeo_algo.fit(ds, steps=60, eval_every=0, progress=False)
+    assert agent.config == laeo_algo.get_config("small") and agent.step == 60
+    line = capsys.readouterr().out
+    assert "using the 'small' preset (JAX runs on the CPU)" in line
+    assert "60 steps, expected about" in line and "config='paper' forces" in line
+    # An explicit preset is taken as given, with no notice.
+    laeo_algo.fit(ds, TINY, steps=10, eval_every=0, progress=False)
+    assert "preset" not in capsys.readouterr().out
+
+
+def test_paper_preset_uses_200_success_examples_small_the_whole_pool() -> None:
+    for method in ("laeo", "gcrl", "oril", "purl", "td3bc_oracle"):
+        assert laeo_algo.get_config("paper", method=method).num_success_examples == 200
+        assert laeo_algo.get_config("small", method=method).num_success_examples is None
+    assert laeo_algo.get_config("paper").normalize_obs is True

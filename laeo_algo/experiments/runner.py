@@ -67,7 +67,10 @@ def run_fit(
 
     scale = SCALES[scale_name]
     dataset = laeo_data.load(_dataset_path(cell.dataset, data_root), quiet=True)
-    cfg = get_config(scale.preset, method=cell.method)
+    # The cell's example count (None: the whole pool) overrides the preset's default.
+    cfg = get_config(
+        scale.preset, method=cell.method, num_success_examples=cell.num_success_examples
+    )
     steps = cell.steps(scale)
     started = time.perf_counter()
     agent = fit(
@@ -76,7 +79,6 @@ def run_fit(
         method=cell.method,
         steps=steps,
         seed=cell.seed,
-        num_success_examples=cell.num_success_examples,
         eval_every=0,
         progress=False,
     )
@@ -131,6 +133,8 @@ def run_fit(
                 "successes": [bool(s) for s in result.successes],
                 "episodes": result.episodes,
                 "eval_seed": scale.eval_seed,
+                "skipped_seeds": [int(s) for s in result.skipped_seeds],
+                "reset_options": result.reset_options,
                 "steps": steps,
                 "preset": scale.preset,
                 "train_seconds": round(train_seconds, 2),
