@@ -64,7 +64,7 @@ def main() -> None:
         if args.write:
             _record(name, scores)
 
-    print("| dataset | env | random | expert | data | reset already successful | s |")
+    print("| dataset | env | random | expert | data | already-solved resets (skipped) | s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         data = f"{r['data']:.1%}" if r["data"] is not None else "—"
