@@ -20,7 +20,7 @@ from laeo_algo.config import (
     get_config,
 )
 from laeo_algo.errors import CheckpointError, LaeoAlgoError, RunError
-from laeo_algo.evaluate import EvalResult, evaluate
+from laeo_algo.evaluate import EvalResult, SeedSummary, evaluate
 from laeo_algo.train import NonFiniteLossError
 
 __all__ = [
@@ -44,6 +44,7 @@ __all__ = [
     "ORILConfig",
     "PURLConfig",
     "RunError",
+    "SeedSummary",
     "TD3BCConfig",
     "TrainState",
     "evaluate",
