@@ -78,6 +78,8 @@ def test_small_recipe_builds_into_its_band(name, build_small):
     assert dataset.train.num_episodes > 0 and len(dataset.success_examples) > 0
     assert dataset.env_id == recipe.env_id
     if dataset.is_image:
+        # Pixels depend on the OpenGL driver: image builds record it (e.g. Mesa's version).
+        assert dataset.metadata["package_versions"]["opengl"].get("GL_VERSION")
         assert dataset.train.images.shape[1:] == (64, 64, 3)
         assert dataset.success_examples.images.shape[0] == len(dataset.success_examples)
 
