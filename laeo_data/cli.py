@@ -185,7 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     build.add_argument("--force", action="store_true", help="rebuild even if the file exists")
     build.add_argument(
-        "--no-band-check", action="store_true", help="write even if success is outside the band"
+        "--no-band-check",
+        action="store_true",
+        help="skip the success-rate check (no band warning, and --strict ignores the rate)",
     )
     build.add_argument(
         "--strict",
