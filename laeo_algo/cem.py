@@ -12,6 +12,15 @@ eigenvalues floored at ``min_var`` before sampling (a collapsed or corner-clippe
 a singular covariance, on which a Cholesky factor would be NaN); non-finite scores rank last and
 non-finite covariances fall back to the initial one, so the result is always a finite action in
 [-1, 1].
+
+Scoring (``CEMConfig.scoring``). ``"folded"`` (default, contrastive critics): the state and the
+example are encoded once per env step and the parts of phi that do not depend on the action are
+computed once: the first layer splits into ``h W_s`` (once) + ``a W_a`` (per action), and the
+last layer folds into the inner product with psi(g), ``(z W + b) . g = z (W g) + b . g``, a
+matrix-vector product instead of a (P, hidden) x (hidden, repr) GEMM. The hidden GEMMs, which
+are what is left, run with bf16 inputs and f32 accumulation (``CEMConfig.compute_dtype``); the
+scores, the elite selection and the covariance stay f32. ``"apply"`` is the generic path (the
+critic's own ``phi``/``psi`` applied to the tiled population; the only path for other critics).
 """
 
 from __future__ import annotations
@@ -19,14 +28,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from laeo_algo.agents.base import AgentBase
-from laeo_algo.networks import ContrastiveCritic
+from laeo_algo.config import ComputeDtype
+from laeo_algo.networks import ContrastiveCritic, matmul
+
+CEMScoring = Literal["folded", "apply"]
 
 
 @dataclass(frozen=True)
@@ -38,12 +50,23 @@ class CEMConfig:
     elites: int = 2_000
     init_var: float = 2.0  # initial covariance init_var * I
     min_var: float = 1e-6  # eigenvalue floor of the sampling covariance
+    # How the population is scored (module doc): "folded" for contrastive critics, "apply" the
+    # generic critic call (what CEM did before; kept to measure against).
+    scoring: CEMScoring = "folded"
+    # Input precision of the folded path's hidden GEMMs (f32 accumulation either way).
+    compute_dtype: ComputeDtype = "bfloat16"
 
     def __post_init__(self) -> None:
         if not 0 < self.elites <= self.population:
             raise ValueError("need 0 < elites <= population")
         if self.iterations < 1 or self.init_var <= 0 or self.min_var <= 0:
             raise ValueError("iterations, init_var and min_var must be positive")
+        if self.scoring not in ("folded", "apply"):
+            raise ValueError(f"scoring must be 'folded' or 'apply', got {self.scoring!r}")
+        if self.compute_dtype not in ("float32", "bfloat16"):
+            raise ValueError(
+                f"compute_dtype must be 'float32' or 'bfloat16', got {self.compute_dtype!r}"
+            )
 
 
 def _sqrt_cov(cov: jax.Array, init_var: float, min_var: float) -> jax.Array:
@@ -94,10 +117,49 @@ def cem_maximize(
     return best_a, best_s
 
 
+def folded_scorer(
+    critic: ContrastiveCritic,
+    critic_params: Any,
+    obs: jax.Array,
+    example: jax.Array,
+    compute_dtype: ComputeDtype = "bfloat16",
+) -> Callable[[jax.Array], jax.Array]:
+    """``actions (P, A) -> (P,)`` min over heads of f(s, a, g), with everything that does not
+    depend on the action computed once (module doc, "folded")."""
+    h = critic.apply(critic_params, obs[None], method=ContrastiveCritic.encode)[0]  # (d,)
+    h_ex = critic.apply(critic_params, example[None], method=ContrastiveCritic.encode)
+    g = critic.apply(critic_params, h_ex, method=ContrastiveCritic.psi)[:, 0]  # (H, R)
+    layers = critic_params["params"]["phi_net"]
+    names = [f"Dense_{i}" for i in range(len(layers))]
+    w0, b0 = layers[names[0]]["kernel"], layers[names[0]]["bias"]  # (H, d + A, n1), (H, n1)
+    d = h.shape[-1]
+    c0 = jnp.einsum("d,hdn->hn", h, w0[:, :d]) + b0  # the state's share of layer 0, once
+    w_a = w0[:, d:]  # (H, A, n1)
+    w_last, b_last = layers[names[-1]]["kernel"], layers[names[-1]]["bias"]
+    v = jnp.einsum("hkr,hr->hk", w_last, g)  # last layer folded into the product with psi(g)
+    c_last = jnp.sum(b_last * g, axis=-1)  # (H,)
+    hidden = [(layers[n]["kernel"], layers[n]["bias"]) for n in names[1:-1]]
+
+    def score(actions: jax.Array) -> jax.Array:
+        # One head at a time: plain 2-D GEMMs (a batched bf16 dot can fall off XLA:CPU's bf16
+        # GEMM), and one head's (P, hidden) activations at a time in cache.
+        q = []
+        for k in range(w_a.shape[0]):
+            # Layer 0 has K = action_dim: a memory-bound product, kept f32.
+            z = jax.nn.relu(actions @ w_a[k] + c0[k])
+            for w, b in hidden:
+                z = jax.nn.relu(matmul(z, w[k], compute_dtype) + b[k])
+            q.append(z @ v[k] + c_last[k])
+        return jnp.min(jnp.stack(q), axis=0)
+
+    return score
+
+
 def population_score(
     impl: AgentBase, params: dict[str, Any], obs: jax.Array, actions: jax.Array, example: jax.Array
 ) -> jax.Array:
-    """``(P,)`` = min over heads of f(s, a_p, g) for ONE obs and example and P actions.
+    """``(P,)`` = min over heads of f(s, a_p, g) for ONE obs and example and P actions (the
+    ``"apply"`` scoring).
 
     For contrastive critics (LAEO, GCRL) the state and example are encoded once and psi(g) is
     computed once; other agents fall back to broadcasting through ``impl.score``.
@@ -128,8 +190,13 @@ def cem_action(
     config: CEMConfig = CEMConfig(),
 ) -> tuple[jax.Array, jax.Array]:
     """Jitted CEM action ``(action_dim,)`` and its score for one observation and example."""
-    score = partial(population_score, impl, params, obs, example=example)
-    return cem_maximize(lambda a: score(actions=a), key, impl.spec.action_dim, config)
+    critic = getattr(impl, "critic", None)
+    if config.scoring == "folded" and isinstance(critic, ContrastiveCritic):
+        score_fn = folded_scorer(critic, params["critic"], obs, example, config.compute_dtype)
+    else:
+        score = partial(population_score, impl, params, obs, example=example)
+        score_fn = lambda a: score(actions=a)  # noqa: E731
+    return cem_maximize(score_fn, key, impl.spec.action_dim, config)
 
 
 class CEMPolicy:

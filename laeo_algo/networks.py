@@ -29,6 +29,14 @@ glorot = nn.initializers.glorot_uniform()
 zeros = nn.initializers.zeros
 
 
+def _row_major(a: jax.Array) -> jax.Array:
+    """``a`` materialised row-major: XLA:CPU's bf16 GEMM (YNNPACK) takes only row-major operands
+    contracted on their minor axis, and its fallback (DotThunk) rejects bf16 x bf16 -> f32, so a
+    transpose that XLA folds into a dot would make it slow or fail. The barrier keeps XLA from
+    folding the flatten (a physical copy when the layout is not row-major) back into the dot."""
+    return jax.lax.optimization_barrier(a.reshape(-1)).reshape(a.shape)
+
+
 def _bf16_dot(x: jax.Array, w: jax.Array, dims: tuple[tuple[int, ...], ...]) -> jax.Array:
     return jax.lax.dot_general(
         x.astype(jnp.bfloat16),
@@ -40,11 +48,11 @@ def _bf16_dot(x: jax.Array, w: jax.Array, dims: tuple[tuple[int, ...], ...]) -> 
 
 @jax.custom_vjp
 def _bf16_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
-    return _bf16_dot(x, w, ((1,), (0,)))
+    return _bf16_dot(_row_major(x.astype(jnp.bfloat16)), w, ((1,), (0,)))
 
 
 def _bf16_matmul_fwd(x: jax.Array, w: jax.Array) -> tuple[jax.Array, tuple[jax.Array, ...]]:
-    xb, wb = x.astype(jnp.bfloat16), w.astype(jnp.bfloat16)
+    xb, wb = _row_major(x.astype(jnp.bfloat16)), w.astype(jnp.bfloat16)
     # Zero-size marker arrays carry the input dtypes (residuals must be arrays).
     marks = (jnp.zeros((0,), x.dtype), jnp.zeros((0,), w.dtype))
     return _bf16_dot(xb, wb, ((1,), (0,))), (xb, wb, *marks)
@@ -54,12 +62,11 @@ def _bf16_matmul_bwd(res: tuple[jax.Array, ...], g: jax.Array) -> tuple[jax.Arra
     # jax's own transpose of a bf16 x bf16 -> f32 dot multiplies the f32 cotangent by an
     # upcast operand, i.e. runs the backward GEMMs in f32; cast the cotangent down instead.
     xb, wb, x_mark, w_mark = res
-    gb = g.astype(jnp.bfloat16)
+    gb = _row_major(g.astype(jnp.bfloat16))
     dx = _bf16_dot(gb, wb, ((1,), (1,)))
-    # dw = x^T g: XLA:CPU's bf16 GEMM (YNNPACK) takes no lhs contracted on its leading axis and
-    # falls back to an f32 Eigen GEMM (3-6x slower here). A physical transpose, which the
-    # barrier keeps XLA from folding back into the dot, makes it a plain (N, N) GEMM.
-    xt = jax.lax.optimization_barrier(xb.T.reshape(-1)).reshape(xb.shape[1], xb.shape[0])
+    # dw = x^T g: XLA:CPU's bf16 GEMM takes no lhs contracted on its leading axis and falls back
+    # to an f32 Eigen GEMM (3-6x slower here); a physical transpose makes it a plain GEMM.
+    xt = _row_major(xb.T)
     dw = _bf16_dot(xt, gb, ((1,), (0,)))
     return dx.astype(x_mark.dtype), dw.astype(w_mark.dtype)
 

@@ -11,7 +11,7 @@ import pytest
 from algo_helpers import PointEnv, point_dataset
 
 import laeo_algo
-from laeo_algo.cem import CEMConfig, CEMPolicy, cem_maximize, population_score
+from laeo_algo.cem import CEMConfig, CEMPolicy, cem_maximize, folded_scorer, population_score
 
 PAPER = CEMConfig()  # 10 rounds, population 10,000, elites 2,000, cov 2 I
 
@@ -31,6 +31,11 @@ def test_paper_defaults() -> None:
     )
     with pytest.raises(ValueError):
         CEMConfig(elites=20_000)
+    assert (PAPER.scoring, PAPER.compute_dtype) == ("folded", "bfloat16")
+    with pytest.raises(ValueError, match="scoring must be 'folded' or 'apply'"):
+        CEMConfig(scoring="fast")
+    with pytest.raises(ValueError, match="compute_dtype must be"):
+        CEMConfig(compute_dtype="float16")
 
 
 def test_finds_maximum_of_concave_score() -> None:
@@ -106,6 +111,34 @@ def test_population_score_matches_agent_critic(agent) -> None:
         rtol=1e-5,
         atol=1e-5,
     )
+
+
+def test_folded_score_equals_apply_score(agent) -> None:
+    """The folded scorer is the same function: exact in f32, within bf16 rounding in bf16."""
+    ag, ds = agent
+    obs = ag.normalize(ds.train.observations[5])
+    ex = ag.normalize(ds.success_examples.observations[1])
+    acts = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (300, 2)).astype(np.float32))
+    ref = np.asarray(population_score(ag.impl, ag.params, obs, acts, ex))
+    cp = ag.params["critic"]
+    f32 = np.asarray(folded_scorer(ag.impl.critic, cp, obs, ex, "float32")(acts))
+    bf16 = np.asarray(folded_scorer(ag.impl.critic, cp, obs, ex, "bfloat16")(acts))
+    np.testing.assert_allclose(f32, ref, rtol=1e-5, atol=1e-5)
+    assert np.max(np.abs(bf16 - ref)) < 0.02 * np.max(np.abs(ref))
+    assert not np.array_equal(bf16, f32)  # bf16 really ran
+    # Both paths rank the population nearly alike (CEM only uses the ranking).
+    assert np.corrcoef(bf16, ref)[0, 1] > 0.999
+
+
+def test_cem_paths_pick_nearby_actions(agent) -> None:
+    ag, ds = agent
+    ex, obs = ds.success_examples.observations[0], ds.train.observations[0]
+    acts = [
+        CEMPolicy.from_agent(ag, ex, CEMConfig(scoring=sc, compute_dtype=dt), seed=3).act(obs)
+        for sc, dt in (("apply", "float32"), ("folded", "float32"), ("folded", "bfloat16"))
+    ]
+    np.testing.assert_allclose(acts[1], acts[0], atol=1e-4)  # same draws, same scores
+    assert np.all(np.isfinite(acts[2])) and np.all(np.abs(acts[2]) <= 1)
 
 
 def test_cem_policy_in_evaluate(agent) -> None:
