@@ -8,10 +8,8 @@ records already on disk are reused, also across experiments that share a trainin
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import platform
-import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ import numpy as np
 from laeo_algo.checkpoint import write_atomic
 from laeo_algo.experiments.report import read_payloads
 from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Cell, EvalTarget, Scale
+from laeo_algo.parallel import imap_parallel
 
 FORMAT_VERSION = 1
 
@@ -155,24 +154,6 @@ def _finite_or_none(x: float | None, digits: int = 2) -> float | None:
     return round(float(x), digits) if x is not None and np.isfinite(x) else None
 
 
-def _run_fit_args(args: tuple[Any, ...]) -> tuple[Cell, list[dict[str, Any]]]:
-    return args[0], run_fit(*args)
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-def _init_worker() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
-    # One XLA thread per worker process: small networks gain more from one run per core than
-    # from two threads per run.
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "")
-        + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-    ).strip()
-
-
 def _environment() -> dict[str, Any]:
     import jax
 
@@ -245,7 +226,8 @@ def run_experiments(
 ) -> dict[str, Path]:
     """Run (or resume) experiments at a scale; returns the JSON path of each experiment.
 
-    ``jobs`` > 1 trains that many cells at once in worker processes (one XLA thread each).
+    ``jobs`` > 1 trains that many cells at once in worker processes, at most one per core, each
+    pinned to its core with one XLA thread (:func:`laeo_algo.parallel.run_parallel`).
     ``force`` reruns cells that already have results. ``data_root`` is where datasets are
     built/found (default ``$LAEO_DATA_DIR``).
     """
@@ -311,20 +293,10 @@ def run_experiments(
             )
 
     work = [(cell, tuple(targets), scale, root) for cell, targets in units.values()]
-    if jobs <= 1:
-        for i, args in enumerate(work, 1):
-            finished(i, args[0], run_fit(*args))
-    else:
-        pool = mp.get_context("spawn").Pool(jobs, initializer=_init_worker)
-        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-        try:
-            for i, (cell, records) in enumerate(pool.imap_unordered(_run_fit_args, work), 1):
-                finished(i, cell, records)
-            pool.close()
-        finally:
-            pool.terminate()  # on Ctrl-C / SIGTERM too: no orphaned workers keep training
-            pool.join()
-            signal.signal(signal.SIGTERM, previous)
+    # jobs > 1: one spawned worker per core (never more), pinned, one XLA thread each; records
+    # are saved as each run finishes. Ctrl-C / SIGTERM terminate the workers (laeo_algo.parallel).
+    for i, (k, records) in enumerate(imap_parallel(run_fit, work, jobs), 1):
+        finished(i, work[k][0], records)
     return paths if not units else save()
 
 
