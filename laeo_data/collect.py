@@ -8,6 +8,7 @@ workers, and an interrupted build resumes from the shards already on disk.
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing as mp
 import os
 import sys
@@ -129,31 +130,41 @@ def rollout(
     obs, info = env.reset(seed=reset_seed)
     expert.reset()
     low, high = env.action_space.low, env.action_space.high
+    # ``rng.uniform(low, high)`` with array bounds costs ~12 us a call (argument broadcasting);
+    # it computes ``low + (high - low) * next_double`` in float64, which these reproduce bit for
+    # bit from ``rng.random`` (the stream fingerprints check it), at ~1.5 us.
+    uniform_low = np.asarray(low, dtype=np.float64)
+    uniform_range = np.subtract(np.asarray(high, dtype=np.float64), uniform_low)
+    uniform_shape = np.broadcast(uniform_low, uniform_range).shape
+    # Grouped as the per-step expression ``rho * noise + sqrt(1 - rho**2) * std * gauss`` was.
+    innovation = np.sqrt(1.0 - rho**2) * gaussian_std
     noise = np.zeros(env.action_space.shape)
+    # The env's observation is its state vector: record it instead of computing it twice.
+    obs_is_state = _observation_is_state(env)
     states, actions, success, qposes, qvels = [], [], [], [], []
 
-    def record(info: dict[str, Any]) -> None:
-        states.append(base.state())
+    def record(obs: Any, info: dict[str, Any]) -> None:
+        states.append(obs if obs_is_state else base.state())
         success.append(bool(info["is_success"]))
         qpos, qvel = base.sim_state()
         qposes.append(qpos)
         qvels.append(qvel)
 
-    record(info)
+    record(obs, info)
     first_success = 0 if success[-1] else None
     while True:
         action = np.asarray(expert(obs, info), dtype=np.float64)
         # Draw every random number every step, whatever the parameters, so episodes with
         # different noise levels consume their streams identically.
         gauss = rng.standard_normal(action.shape)
-        uniform_action = rng.uniform(low, high)
+        uniform_action = uniform_low + uniform_range * rng.random(uniform_shape)
         take_random = rng.random() < random_prob
-        noise = rho * noise + np.sqrt(1.0 - rho**2) * gaussian_std * gauss
+        noise = rho * noise + innovation * gauss
         action = uniform_action if take_random else action + noise + bias
         action = np.clip(action, low, high).astype(np.float32)
         obs, _, terminated, truncated, info = env.step(action)
         actions.append(action)
-        record(info)
+        record(obs, info)
         if first_success is None and success[-1]:
             first_success = len(actions)
         done_early = (
@@ -172,6 +183,20 @@ def rollout(
         "reset_seed": np.int64(reset_seed),
         "policy_params": np.asarray(params, dtype=np.float64),
     }
+
+
+#: Wrappers that ``gym.make`` adds and that hand the env's observation through unchanged.
+_PASS_THROUGH_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
+
+
+def _observation_is_state(env: Any) -> bool:
+    """Whether ``env``'s observations are exactly its ``state()`` vectors (the LAEO state envs
+    declare it; any other wrapper in between may change them, so then they are not)."""
+    while env is not env.unwrapped:
+        if type(env).__name__ not in _PASS_THROUGH_WRAPPERS:
+            return False
+        env = env.env
+    return bool(getattr(env, "_observation_is_state", False))
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,15 +233,73 @@ def _make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
     return gym.make(env_id, **env_kwargs)
 
 
-def run_collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
-    """Collect the episodes ``job.span`` and return them as flat arrays."""
+class _EnvCache:
+    """Envs a process keeps for the shards it runs, the few most recently used.
+
+    Making an env parses its model XML (~0.2 s) and an image env's first frame makes a GL
+    context (~0.25 s): per shard of a build that was a third of a small build's time. Reuse
+    changes no data: every episode starts with ``reset(seed=...)`` and every render shard with
+    ``reset(seed=0)``, exactly as with a fresh env (the fingerprints rebuild episodes in one env).
+    """
+
+    def __init__(self, size: int = 2) -> None:
+        self.size = size
+        self._envs: dict[str, Any] = {}
+
+    def get(self, env_id: str, env_kwargs: dict[str, Any]) -> Any:
+        key = json.dumps([env_id, env_kwargs], sort_keys=True, default=repr)
+        env = self._envs.pop(key, None)
+        if env is None:
+            env = _make_env(env_id, env_kwargs)
+        self._envs[key] = env  # most recently used last
+        while len(self._envs) > self.size:
+            self._envs.pop(next(iter(self._envs))).close()
+        return env
+
+    def close(self) -> None:
+        while self._envs:
+            self._envs.popitem()[1].close()
+
+
+#: This process's env cache while one is open: always in pool and Ray workers, and in the
+#: driver during a :func:`session` or a single-process :func:`run_shards`.
+_ENVS: _EnvCache | None = None
+
+
+@contextlib.contextmanager
+def _job_env(job: ShardJob) -> Iterator[Any]:
+    """The env for ``job``: the process's cached one, else a fresh one closed afterwards."""
+    if _ENVS is not None:
+        yield _ENVS.get(job.env_id, job.env_kwargs)
+        return
     env = _make_env(job.env_id, job.env_kwargs)
     try:
+        yield env
+    finally:
+        env.close()
+
+
+@contextlib.contextmanager
+def _env_cache() -> Iterator[None]:
+    """Open this process's env cache for the duration (nested uses share the outer one)."""
+    global _ENVS
+    if _ENVS is not None:
+        yield
+        return
+    _ENVS = _EnvCache()
+    try:
+        yield
+    finally:
+        cache, _ENVS = _ENVS, None
+        cache.close()
+
+
+def run_collect_shard(job: ShardJob) -> dict[str, np.ndarray]:
+    """Collect the episodes ``job.span`` and return them as flat arrays."""
+    with _job_env(job) as env:
         episodes = collect_episodes(
             env, job.seed, range(*job.span), job.noise, stop_after_success=job.stop_after_success
         )
-    finally:
-        env.close()
     return _flatten(episodes)
 
 
@@ -246,11 +329,8 @@ def collect_episodes(
 
 def run_render_shard(job: ShardJob) -> dict[str, np.ndarray]:
     """Re-render stored simulator states with the job env's camera."""
-    env = _make_env(job.env_id, job.env_kwargs)
-    try:
+    with _job_env(job) as env:
         images = render_states(env, job.qpos, job.qvel)
-    finally:
-        env.close()
     return {"images": images}
 
 
@@ -258,6 +338,9 @@ def render_states(env: Any, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     """Images of stored states, as the image env would observe them."""
     base = env.unwrapped
     env.reset(seed=0)
+    many = getattr(base, "_render_stored_states", None)
+    if many is not None:  # one state save/restore for the whole shard, not one per frame
+        return many(qpos, qvel)
     frames = [base.render_state(qp, qv) for qp, qv in zip(qpos, qvel, strict=True)]
     return np.asarray(frames, dtype=np.uint8)
 
@@ -355,17 +438,76 @@ def _execute(
 
         yield from ray_backend.execute([jobs[i] for i in todo], todo, address=address, cpus=workers)
         return
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-    if workers == 1:
-        for i in todo:
-            yield i, run_job(jobs[i])
+    workers = max(1, workers or os.cpu_count() or 1)
+    items = [(i, jobs[i]) for i in todo]
+    if _SESSION is not None and workers > 1:
+        # The session's warm workers, even for fewer jobs than workers: they hold the envs.
+        yield from _SESSION.pool(workers).imap_unordered(_run_indexed, items)
         return
+    workers = min(workers, len(todo))
+    if workers == 1:
+        with _env_cache():
+            for i in todo:
+                yield i, run_job(jobs[i])
+        return
+    with _new_pool(workers) as pool:
+        yield from pool.imap_unordered(_run_indexed, items)
+
+
+def _new_pool(workers: int) -> Any:
     # spawn, not fork: the parent may hold JAX or GL state that must not be forked.
     with _main_module_hidden():
-        pool = mp.get_context("spawn").Pool(workers)
-    with pool:
-        for i, result in pool.imap_unordered(_run_indexed, [(i, jobs[i]) for i in todo]):
-            yield i, result
+        return mp.get_context("spawn").Pool(workers, initializer=_init_worker)
+
+
+def _init_worker() -> None:
+    """A pool worker keeps its envs for every shard it runs."""
+    global _ENVS
+    _ENVS = _EnvCache()
+
+
+class _Session:
+    """Worker pools kept for the :func:`run_shards` calls of one :func:`session`."""
+
+    def __init__(self) -> None:
+        self._pools: dict[int, Any] = {}
+
+    def pool(self, workers: int) -> Any:
+        if workers not in self._pools:
+            self._pools[workers] = _new_pool(workers)
+        return self._pools[workers]
+
+    def close(self) -> None:
+        while self._pools:
+            pool = self._pools.popitem()[1]
+            pool.terminate()
+            pool.join()
+
+
+_SESSION: _Session | None = None
+
+
+@contextlib.contextmanager
+def session() -> Iterator[None]:
+    """Share worker processes and envs among the :func:`run_shards` calls inside.
+
+    A build runs up to four rounds of shards (episodes, success-example rollouts, train and
+    val frames). Without a session each round starts its own worker processes, which import
+    the simulators and make their envs again (seconds per round); inside one, the local
+    backend's workers (and, with one worker, this process's envs) live until it ends. Nested
+    sessions share the outer one. The data are the same either way.
+    """
+    global _SESSION
+    if _SESSION is not None:
+        yield
+        return
+    _SESSION = _Session()
+    try:
+        with _env_cache():
+            yield
+    finally:
+        current, _SESSION = _SESSION, None
+        current.close()
 
 
 @contextlib.contextmanager
@@ -388,6 +530,14 @@ def _main_module_hidden() -> Iterator[None]:
 
 def _run_indexed(item: tuple[int, ShardJob]) -> tuple[int, dict[str, np.ndarray]]:
     return item[0], run_job(item[1])
+
+
+def run_job_cached(job: ShardJob) -> dict[str, np.ndarray]:
+    """:func:`run_job` in a long-lived worker process (a Ray worker): it keeps its envs."""
+    global _ENVS
+    if _ENVS is None:
+        _ENVS = _EnvCache()
+    return run_job(job)
 
 
 def shard_ranges(total: int, size: int) -> list[tuple[int, int]]:

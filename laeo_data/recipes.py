@@ -256,10 +256,12 @@ def build(
             root / ".shards" / recipe.file_name, workers, progress, backend, ray_address
         )
         _claim_shard_dir(runner.shard_dir, recipe)
-        if recipe.kind == "collect":
-            train, val, examples, judged, streams = _build_collect(recipe, runner)
-        else:
-            train, val, examples, judged, streams = _build_render(recipe, runner)
+        # One set of worker processes (and envs) for every round of shards of the build.
+        with collect.session():
+            if recipe.kind == "collect":
+                train, val, examples, judged, streams = _build_collect(recipe, runner)
+            else:
+                train, val, examples, judged, streams = _build_render(recipe, runner)
         rate = _episode_success_rate(train, val)
         stream_check = fp.from_build(recipe, *streams)
         metadata = {

@@ -345,6 +345,29 @@ class _FetchEnv(LAEOEnv):
             mujoco.mj_setState(self.model, self.data, saved, spec)
             mujoco.mj_forward(self.model, self.data)
 
+    def _render_stored_states(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """``render_state`` of each stored state in turn (uint8, frames x H x W x 3), saving and
+        restoring the integration state once around all of them instead of around each frame:
+        the same frames (each one sets the whole qpos/qvel and runs ``mj_forward``) ~5% faster.
+        """
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        saved = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, saved, spec)
+        frames = np.empty((len(qpos), IMAGE_SIZE, IMAGE_SIZE, 3), dtype=np.uint8)
+        try:
+            for i, (qp, qv) in enumerate(zip(qpos, qvel, strict=True)):
+                self.set_sim_state(qp, qv)
+                frames[i] = self._render(self.camera)
+        finally:
+            mujoco.mj_setState(self.model, self.data, saved, spec)
+            mujoco.mj_forward(self.model, self.data)
+        return frames
+
+    @property
+    def _observation_is_state(self) -> bool:
+        """Observations are ``state()`` itself (collection records them without a recompute)."""
+        return self.observation_kind == "state"
+
     @property
     def renderer(self) -> OffscreenRenderer:
         """This env's offscreen renderer (created on first use; the GL context on first frame)."""

@@ -155,6 +155,8 @@ class _SawyerEnv(LAEOEnv):
 
     #: ``reset(options=)`` keys this env accepts (anything else is a ValueError).
     _reset_options: tuple[str, ...] = ()
+    #: Observations are ``state()`` itself (collection records them without a recompute).
+    _observation_is_state: ClassVar[bool] = True
 
     def __init__(self, mw: SawyerXYZEnv, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
