@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from laeo_data.collect import ShardJob, run_job
+from laeo_data.collect import ShardJob, run_job_cached
 
 #: Times Ray re-runs a task whose worker process died or which raised.
 MAX_RETRIES = 3
@@ -50,7 +50,10 @@ def execute(
         ray.init(**{k: v for k, v in kwargs.items() if v is not None}, log_to_driver=False)
         started_here = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=True)(run_job)
+        # Ray reuses its worker processes: each keeps its envs for the next shard it runs.
+        remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=True)(
+            run_job_cached
+        )
         pending = {remote.remote(job): index for job, index in zip(jobs, indices, strict=True)}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
