@@ -204,6 +204,56 @@ def bench_jobs(steps: int, seeds: int = 2) -> dict[str, Any]:
     return out
 
 
+LEARNING_RESULTS = Path(__file__).parent / "results" / "bench_train_learning.json"
+
+
+def learn_seed(dtype: str, seed: int, steps: int, episodes: int) -> dict[str, Any]:
+    """LAEO ``small`` on fetch_push_medium_small in one dtype: loss curve and success rate."""
+    import laeo_data
+    from laeo_algo import evaluate, fit
+
+    ds = laeo_data.load("fetch_push_medium_small", quiet=True)
+    cfg = get_config("small", compute_dtype=dtype)
+    agent = fit(ds, cfg, steps=steps, seed=seed, eval_every=0, progress=False)
+    env = ds.recover_env()
+    try:
+        res = evaluate(agent, env, episodes)
+    finally:
+        env.close()
+    return {
+        "dtype": dtype,
+        "seed": seed,
+        "success_rate": res.success_rate,
+        "metrics": agent.log.metrics,
+        "steps_per_s": agent.log.steps_per_second,
+    }
+
+
+def bench_learning(steps: int, seeds: int, episodes: int, jobs: int) -> dict[str, Any]:
+    """bf16 vs f32 LAEO learning on fetch_push_medium_small (same seeds, same data)."""
+    import laeo_data
+
+    laeo_data.load("fetch_push_medium_small", quiet=True)  # build once, before the workers
+    args = [(dt, s, steps, episodes) for dt in DTYPES for s in range(seeds)]
+    runs = run_parallel(learn_seed, args, jobs)
+    out: dict[str, Any] = {"steps": steps, "episodes": episodes, "runs": runs}
+    for dt in DTYPES:
+        rates = [r["success_rate"] for r in runs if r["dtype"] == dt]
+        final = [r["metrics"][-1]["critic_loss"] for r in runs if r["dtype"] == dt]
+        out[dt] = {
+            "success_rates": rates,
+            "mean": float(np.mean(rates)),
+            "std": float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0,
+            "final_critic_loss": final,
+        }
+        print(
+            f"{dt}: success {out[dt]['mean']:.1%} ± {out[dt]['std']:.1%} (seeds {rates}), "
+            f"final critic loss {np.round(final, 3).tolist()}",
+            flush=True,
+        )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
@@ -213,7 +263,24 @@ def main() -> None:
     ap.add_argument("--jobs-steps", type=int, default=3000, help="steps per seed of --jobs runs")
     ap.add_argument("--no-jobs", action="store_true", help="skip the --jobs 1 vs 2 measurement")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument(
+        "--learning",
+        action="store_true",
+        help="instead: bf16 vs f32 LAEO small on fetch_push_medium_small (success, loss curves)",
+    )
+    ap.add_argument("--learning-steps", type=int, default=4000)
+    ap.add_argument("--learning-seeds", type=int, default=3)
+    ap.add_argument("--learning-episodes", type=int, default=30)
     args = ap.parse_args()
+    if args.learning:
+        res = bench_learning(
+            args.learning_steps, args.learning_seeds, args.learning_episodes, jobs=2
+        )
+        res["load_average"] = os.getloadavg()
+        LEARNING_RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        LEARNING_RESULTS.write_text(json.dumps(res, indent=1))
+        print(f"wrote {LEARNING_RESULTS}")
+        return
     peaks = {dt: matmul_peak(dt) for dt in DTYPES}
     rows = []
     for name in args.only or DEFAULT:

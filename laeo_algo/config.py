@@ -97,9 +97,12 @@ class LAEOConfig(ConfigMixin):
     # "im2col": the same function computed as patch matmuls (25x faster than XLA:CPU's conv
     # gradients here); "auto": im2col on CPU, XLA convolutions on GPU/TPU.
     conv_impl: ConvImpl = "auto"
-    # Matmul and conv inputs in bf16 with f32 accumulation; parameters, optimiser state, losses,
-    # logits and log-probs stay f32 (laeo_algo.networks). See COMPUTE_DTYPE_NOTE.
-    compute_dtype: ComputeDtype = "float32"
+    # Matmul inputs in bf16 with f32 accumulation; parameters, optimiser state, losses, logits
+    # and log-probs stay f32 (laeo_algo.networks). The paper preset uses bf16: 2.1-2.4x the f32
+    # steps/s on this CPU's bf16 matrix units (and the fast path on a GPU). On the CPU the
+    # im2col conv torso stays f32 either way (bf16 measured 1.4-3x slower there: 16-64 output
+    # channels). The small preset keeps f32, see SMALL_OVERRIDES.
+    compute_dtype: ComputeDtype = "bfloat16"
     # Training length and how many gradient steps one jitted call runs (lax.scan).
     steps: int = 500_000
     steps_per_call: int = 10
@@ -160,7 +163,7 @@ class BCConfig(ConfigMixin):
     image_batch_size: int = 256
     conv_layers: ConvLayers = NATURE_TORSO
     conv_impl: ConvImpl = "auto"
-    compute_dtype: ComputeDtype = "float32"  # as LAEOConfig.compute_dtype
+    compute_dtype: ComputeDtype = "bfloat16"  # as LAEOConfig.compute_dtype
     steps: int = 500_000
     steps_per_call: int = 10
     num_success_examples: int | None = None  # examples are not used; kept for a uniform fit()
@@ -197,7 +200,7 @@ class TD3BCConfig(ConfigMixin):
     image_batch_size: int = 256
     conv_layers: ConvLayers = NATURE_TORSO
     conv_impl: ConvImpl = "auto"
-    compute_dtype: ComputeDtype = "float32"  # as LAEOConfig.compute_dtype
+    compute_dtype: ComputeDtype = "bfloat16"  # as LAEOConfig.compute_dtype
     steps: int = 500_000
     steps_per_call: int = 10
     num_success_examples: int | None = 200  # as LAEOConfig (the oracle ignores them)
@@ -258,6 +261,10 @@ SMALL_OVERRIDES: dict[str, Any] = {
     "conv_impl": "im2col",
     "steps": 20_000,
     "steps_per_call": 50,
+    # f32: bf16 measured faster here too (small state 1.97x, small image 1.11x, under load), but
+    # the small preset's recorded results and calibrated tests were measured in f32; pass
+    # compute_dtype="bfloat16" to use it (learning check in docs/algorithm.md).
+    "compute_dtype": "float32",
     # The small datasets are small: use their whole example pool.
     "num_success_examples": None,
 }

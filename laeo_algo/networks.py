@@ -204,13 +204,17 @@ class ConvTorso(nn.Module):
         if impl == "auto":  # same function either way; pick the fast kernel for the backend
             impl = "im2col" if jax.default_backend() == "cpu" else "xla"
         conv = conv_im2col if impl == "im2col" else conv_xla
+        # The im2col convolutions stay f32 on the CPU: with bf16 the torso's gradient ran 1.4-3x
+        # slower (small output channel counts, 16-64, and the patch transposes; measured in
+        # docs/algorithm.md). The XLA kernels (GPU/TPU) take the compute dtype.
+        dtype = self.compute_dtype if impl == "xla" else "float32"
         for i, (feat, k, s) in enumerate(self.layers):
             # Same parameter names/shapes for every implementation: they are interchangeable.
             kern = self.param(
                 f"conv{i}_kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], feat)
             )
             bias = self.param(f"conv{i}_bias", zeros, (feat,))
-            x = nn.relu(conv(x, kern, bias, s, self.compute_dtype))
+            x = nn.relu(conv(x, kern, bias, s, dtype))
         return x.reshape((*lead, -1))
 
 

@@ -137,3 +137,22 @@ def test_bf16_logits_match_f32_on_a_fixed_batch(is_image: bool) -> None:
 def test_compute_dtype_is_validated() -> None:
     with pytest.raises(ValueError, match="compute_dtype must be 'float32' or 'bfloat16'"):
         get_config("small", compute_dtype="float16")
+
+
+def test_preset_dtypes() -> None:
+    from laeo_algo.config import METHOD_PRESETS
+
+    for method, presets in METHOD_PRESETS.items():
+        assert presets["paper"].compute_dtype == "bfloat16", method
+        assert presets["small"].compute_dtype == "float32", method
+
+
+def test_cpu_im2col_torso_stays_f32_under_bf16() -> None:
+    """bf16 im2col convolutions measured slower on the CPU: the torso computes in f32."""
+    from laeo_algo.networks import ConvTorso
+
+    x = jnp.asarray(np.random.default_rng(0).integers(0, 256, (2, 16, 16, 3), dtype=np.uint8))
+    t32 = ConvTorso(SMALL_TORSO, "im2col", "float32")
+    t16 = ConvTorso(SMALL_TORSO, "im2col", "bfloat16")
+    p = t32.init(jax.random.PRNGKey(0), x)
+    np.testing.assert_array_equal(t16.apply(p, x), t32.apply(p, x))
