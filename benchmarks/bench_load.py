@@ -11,11 +11,20 @@ and writes ``benchmarks/results/bench_load.json``.
    JSON says which).
 3. Peak memory (``ru_maxrss`` of a fresh subprocess per mode) of loading an image dataset and
    sampling random minibatches in eager, chunked and mmap mode.
+
+``python benchmarks/bench_load.py --memory-1x`` runs only a 4th part, written to
+``benchmarks/results/bench_load_1x_memory.json``: a 1x-sized image set (1.6 M synthetic 64x64x3
+frames, streamed into the file with ``DatasetWriter``, never all in RAM; about 20 GB of disk for
+the uncompressed mmap cache, ``--frames`` scales it) is loaded with ``lazy="mmap"`` and sampled
+the way a hindsight learner samples (a random ``(s_t, s_t+k)`` pair of frames per row), in a
+fresh subprocess: peak RSS (VmHWM), private (anonymous) and file-backed resident memory, for
+plain sampling and with the mapped pages released every 20 batches (``MADV_DONTNEED``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -29,6 +38,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "bench_load.json"
+RESULTS_1X = HERE / "results" / "bench_load_1x_memory.json"
+#: Part 4: batches between two ``MADV_DONTNEED`` releases of the mapped cache pages.
+RELEASE_EVERY = 20
 
 
 def dir_size(path: Path) -> int:
@@ -188,6 +200,181 @@ def measure_memory(path: Path, mode: str, batches: int, batch: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+_CHILD_1X = r"""
+import json, mmap, sys, time
+import numpy as np
+import laeo_data
+
+def status():
+    out = {}
+    with open("/proc/self/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            if key in ("VmHWM", "VmRSS", "RssAnon", "RssFile"):
+                out[key] = int(value.split()[0]) / 1024
+    return out
+
+path, steps, batch, release = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+t = time.perf_counter()
+ds = laeo_data.load(path, lazy="mmap", quiet=True, sim_state=False)
+load_s = time.perf_counter() - t
+after_load = status()
+split = ds.train
+images, lengths, starts = split.images, np.asarray(split.lengths), np.asarray(split.obs_starts)
+rng = np.random.default_rng(0)
+peak = dict(after_load)
+t = time.perf_counter()
+for step in range(steps):
+    # A hindsight batch: episode by length, a start step t, a future step t + k (k >= 1).
+    ep = rng.integers(0, len(lengths), batch)
+    t0 = rng.integers(0, lengths[ep])
+    k = 1 + rng.geometric(0.01, batch) % (lengths[ep] - t0)
+    obs = images[starts[ep] + t0].astype(np.float32) / 255.0
+    future = images[starts[ep] + t0 + k].astype(np.float32) / 255.0
+    assert obs.shape == future.shape == (batch, 64, 64, 3)
+    if release and (step + 1) % release == 0:
+        images._mmap.madvise(mmap.MADV_DONTNEED)  # drop this process's mapped pages
+    now = status()
+    for key in ("RssAnon", "RssFile", "VmRSS"):
+        peak[key] = max(peak[key], now[key])
+step_s = (time.perf_counter() - t) / steps
+end = status()
+print(json.dumps(dict(frames=int(len(images)), load_s=load_s, step_ms=1e3 * step_s,
+                      batch_rows=batch, steps=steps, release_every=release,
+                      peak_rss_mb=end["VmHWM"], after_load_rss_mb=after_load["VmRSS"],
+                      peak_anon_mb=peak["RssAnon"], peak_file_mb=peak["RssFile"],
+                      lazy_mode=ds.metadata["lazy_mode"])))
+"""
+
+
+def _status_of(pid: int) -> dict[str, float]:
+    out = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            if key in ("VmHWM", "RssAnon", "RssFile"):
+                out[key] = int(value.split()[0]) / 1024
+    return out
+
+
+def synthetic_episodes(first: int, episodes: int):
+    """``episodes`` synthetic image episodes (50 steps, 51 frames), distinct frames: a gradient
+    background, a block that moves with the step, the episode index in a corner."""
+    from laeo_data.dataset import Split
+
+    per = 51
+    # Flat regions (floor, table) as in a rendered scene, so the file compresses like one.
+    bg = np.full((64, 64, 3), (120, 120, 130), dtype=np.uint8)
+    bg[32:] = (150, 100, 60)
+    frames = np.repeat(bg[None], episodes * per, 0)
+    step = np.tile(np.arange(per), episodes)
+    for s in range(per):
+        x = (s * 2 + first) % 50
+        frames[step == s, 20:30, x : x + 10] = (200, 30, 30)
+    ids = np.repeat(np.arange(first, first + episodes), per)
+    frames[:, 0, 0, 0] = ids % 256
+    frames[:, 0, 1, 0] = (ids // 256) % 256
+    frames[:, 0, 2, 0] = step
+    n = episodes * per
+    rng = np.random.default_rng(first)
+    return Split(
+        observations=rng.normal(size=(n, 10)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (episodes * 50, 4)).astype(np.float32),
+        success=np.zeros(n, bool),
+        lengths=np.full(episodes, 50),
+        images=frames,
+    )
+
+
+def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> None:
+    """Part 4: peak memory of sampling from the mmap cache of a 1x-sized image set."""
+    import shutil
+
+    from laeo_data.dataset import SuccessExamples
+    from laeo_data.format import DatasetWriter
+
+    episodes = max(1, frames // 51)
+    need = episodes * 51 * 64 * 64 * 3
+    free = shutil.disk_usage(work).free
+    if free < 1.2 * need:
+        raise SystemExit(
+            f"{work} has {free / 1e9:.0f} GB free; the mmap cache needs {need / 1e9:.0f} GB: "
+            "pass a smaller --frames or another --workdir"
+        )
+    path = work / "bench_image_1x-v1.h5"
+    t = time.perf_counter()
+    # lzf: the synthetic frames compress well either way, and it spares the shared CPU.
+    with DatasetWriter(path, metadata={"env_id": None}, compression="lzf") as writer:
+        for first in range(0, episodes, 1000):
+            writer.append("train", synthetic_episodes(first, min(1000, episodes - first)))
+        ex = synthetic_episodes(0, 4)
+        writer.set_success_examples(
+            SuccessExamples(ex.observations[:200], images=ex.images[:200]), judged_by="synthetic"
+        )  # leaving the block commits the file
+    write_s = time.perf_counter() - t
+    # The first mmap load writes the uncompressed cache; its process is measured too.
+    t = time.perf_counter()
+    build = subprocess.Popen(
+        [sys.executable, "-c", _CHILD_1X, str(path), "1", "1", "0"], stdout=subprocess.PIPE
+    )
+    peak_build = 0.0
+    while build.poll() is None:
+        with contextlib.suppress(OSError):
+            peak_build = max(peak_build, _status_of(build.pid)["VmHWM"])
+        time.sleep(0.5)
+    build.communicate()
+    cache_s = time.perf_counter() - t
+    runs = {}
+    for release in (0, RELEASE_EVERY):
+        res = subprocess.run(
+            [sys.executable, "-c", _CHILD_1X, str(path), str(steps), str(batch), str(release)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        runs[f"released_every_{release}" if release else "plain"] = json.loads(
+            res.stdout.strip().splitlines()[-1]
+        )
+    cache_files = list(work.glob(f"{path.name}.*.npy"))
+    result = {
+        "frames": episodes * 51,
+        "episodes": episodes,
+        "image_bytes": need,
+        "file_bytes": path.stat().st_size,
+        "cache_bytes": sum(f.stat().st_size for f in cache_files),
+        "write_s": write_s,
+        "cache_build_s": cache_s,
+        "cache_build_peak_rss_mb_sampled": peak_build,
+        "sampling": runs,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "ram_gb": os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 1e9,
+        },
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(
+        f"1x-sized image set: {result['frames']:,} frames ({need / 1e9:.1f} GB of pixels), "
+        f"file {result['file_bytes'] / 1e9:.2f} GB (lzf), write {write_s:.0f} s, mmap cache "
+        f"{result['cache_bytes'] / 1e9:.1f} GB built in {cache_s:.0f} s "
+        f"(that process's peak RSS about {peak_build:.0f} MB)"
+    )
+    print(f"  sampling {steps} hindsight batches of {batch} rows (2 frames a row):")
+    print(
+        f"  {'':20s}{'after load MB':>14s}{'peak RSS MB':>12s}{'peak anon MB':>13s}"
+        f"{'peak file MB':>13s}{'ms/batch':>9s}"
+    )
+    for name, r in runs.items():
+        print(
+            f"  {name:20s}{r['after_load_rss_mb']:14.0f}{r['peak_rss_mb']:12.0f}"
+            f"{r['peak_anon_mb']:13.0f}"
+            f"{r['peak_file_mb']:13.0f}{r['step_ms']:9.1f}"
+        )
+    for f in [path, *cache_files]:
+        f.unlink(missing_ok=True)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes (a smoke test)")
@@ -198,7 +385,16 @@ def main() -> None:
         action="store_true",
         help="print the table of the last results JSON and exit",
     )
+    parser.add_argument("--memory-1x", action="store_true", help="run only part 4 (see above)")
+    parser.add_argument("--frames", type=int, default=31_271 * 51, help="part 4: frames")
+    parser.add_argument("--steps", type=int, default=1000, help="part 4: sampled batches")
+    parser.add_argument("--batch", type=int, default=256, help="part 4: rows per batch")
     args = parser.parse_args()
+    if args.memory_1x:
+        work = Path(args.workdir or tempfile.mkdtemp(prefix="laeo_bench_1x_"))
+        work.mkdir(parents=True, exist_ok=True)
+        memory_1x(work, args.frames, args.steps, args.batch, RESULTS_1X)
+        return
     if args.print_only:
         print_table(json.loads(RESULTS.read_text()))
         return

@@ -151,3 +151,100 @@ def test_script_without_main_guard_builds_with_worker_processes(tmp_path):
         [sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == "episodes 2"
+
+
+def test_a_process_reuses_its_env_across_shards_and_the_data_do_not_change(tmp_path, monkeypatch):
+    jobs = _jobs(6, 2)
+    fresh = [collect.run_job(job) for job in jobs]  # outside a run: a new env per shard
+    made = []
+    real = collect._make_env
+
+    def counting(env_id, env_kwargs):
+        made.append(env_id)
+        return real(env_id, env_kwargs)
+
+    monkeypatch.setattr(collect, "_make_env", counting)
+    shards = collect.run_shards(jobs, tmp_path, workers=1, progress=False)
+    assert made == ["LAEO/FetchReach-v0"]  # one env for the three shards
+    assert collect._ENVS is None  # ... closed when the run ends
+    for one, other in zip(fresh, shards, strict=True):
+        for key in one:
+            np.testing.assert_array_equal(one[key], other[key], err_msg=key)
+
+
+def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatch):
+    pools = []
+    real = collect._new_pool
+
+    def counting(workers):
+        pools.append(workers)
+        return real(workers)
+
+    monkeypatch.setattr(collect, "_new_pool", counting)
+    serial = collect.concat_shards(
+        collect.run_shards(_jobs(4, 2), tmp_path / "serial", workers=1, progress=False)
+    )
+    with collect.session():
+        first = collect.run_shards(_jobs(4, 2), tmp_path / "a", workers=2, progress=False)
+        # One job only: it still goes to the session's warm workers, not to a new process.
+        second = collect.run_shards(_jobs(2, 2, seed=9), tmp_path / "b", workers=2, progress=False)
+    assert pools == [2]
+    assert collect._SESSION is None and collect._ENVS is None
+    pooled = collect.concat_shards(first)
+    for key in serial:
+        np.testing.assert_array_equal(serial[key], pooled[key], err_msg=key)
+    assert second[0]["lengths"].tolist() == [50, 50]
+
+
+def test_observations_are_recorded_as_states_only_when_they_are_the_states():
+    import gymnasium as gym
+
+    env = gym.make("LAEO/FetchReach-v0")
+    assert collect._observation_is_state(env)
+    assert not collect._observation_is_state(gym.make("LAEO/FetchReachImage-v0"))
+    # A wrapper that changes the observations: the rollout must still record state().
+    shifted = gym.wrappers.TransformObservation(env, lambda obs: obs + 1.0, env.observation_space)
+    assert not collect._observation_is_state(shifted)
+    _, rng_a = collect.episode_streams(0, 0)
+    _, rng_b = collect.episode_streams(0, 0)
+    params = NOISE.draw(rng_a)
+    NOISE.draw(rng_b)
+    plain = collect.rollout(env, 5, params, rng_a)
+    wrapped = collect.rollout(shifted, 5, params, rng_b)
+    np.testing.assert_array_equal(plain["observations"], wrapped["observations"])
+    np.testing.assert_array_equal(plain["actions"], wrapped["actions"])
+
+
+def test_uniform_actions_are_generator_uniform_draws_bit_for_bit():
+    # rollout draws its uniform actions as low + (high - low) * random(): numpy's own formula.
+    low = np.array([-1.0, -1.0, -0.5, 0.0], dtype=np.float32)
+    high = np.array([1.0, 0.25, 0.5, 1.0], dtype=np.float32)
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    lo = low.astype(np.float64)
+    span = high.astype(np.float64) - lo
+    for _ in range(2000):
+        np.testing.assert_array_equal(a.uniform(low, high), lo + span * b.random(4))
+
+
+def test_render_shards_give_the_frames_of_render_state_and_leave_the_env_as_it_was():
+    import gymnasium as gym
+
+    env = gym.make("LAEO/FetchPushImage-v0")
+    base = env.unwrapped
+    source = gym.make("LAEO/FetchPush-v0")
+    _, rng = collect.episode_streams(0, 1)
+    ep = collect.rollout(source, 11, NOISE.draw(rng), rng)
+    qpos, qvel = ep["qpos"][::10], ep["qvel"][::10]
+    env.reset(seed=0)
+    one_by_one = np.stack([base.render_state(qp, qv) for qp, qv in zip(qpos, qvel, strict=True)])
+    env.reset(seed=3)
+    before = base.sim_state()
+    frames = base._render_stored_states(qpos, qvel)
+    np.testing.assert_array_equal(frames, one_by_one)
+    after = base.sim_state()
+    np.testing.assert_array_equal(before[0], after[0])
+    np.testing.assert_array_equal(before[1], after[1])
+    np.testing.assert_array_equal(collect.render_states(env, qpos, qvel), one_by_one)
+    assert len({f.tobytes() for f in frames}) > 1  # the states differ, and so do the frames
+    env.close()
+    source.close()
