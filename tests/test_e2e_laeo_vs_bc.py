@@ -6,11 +6,12 @@ some zero-mean noise); 46.5% of the episodes succeed, the low-bias ones. The ave
 carries the mean bias, so BC (which imitates it) flies past the goal, while LAEO's
 example-based critic prefers the actions of the episodes that reach the success examples.
 
-FetchReach's reset is deterministic and both policies act with their mode, so every evaluation
-episode is the same trajectory: success is 0 or 1 per trained agent. Measured with this
-budget (3,000 steps each, ``small`` preset), training seeds 0, 1, 2: LAEO 100% for each
-(closest approach 0.012, 0.040, 0.031 m; success radius 0.05 m), BC 0% for each (closest
-approach ~0.32 m). See docs/algorithm.md, "Known gaps".
+Evaluation is the standard protocol: FetchReach starts perturbed by its declared
+``start_offset`` (so the episodes are different trajectories), reset seeds from 10,000.
+Measured at this budget (5,000 steps each, ``small`` preset, 50 evaluation episodes,
+benchmarks/compare_normalization.py): LAEO 100% for every training seed measured, BC 0% for
+every one (docs/algorithm.md, "LAEO vs BC at the quickstart budget"). The test runs seed 0
+on the first 20 of those episodes; the closest approach is measured from the plain reset.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import pytest
 import laeo_algo
 import laeo_data
 
-STEPS = 3_000
+STEPS = 5_000
 
 
 def _closest_approach(agent, env) -> float:
@@ -46,7 +47,7 @@ def test_laeo_beats_bc_on_systematically_biased_fetch_reach(build_small):
             dataset, "small", method=method, steps=STEPS, seed=0, eval_every=0, progress=False
         )
         env = dataset.recover_env()
-        rates[method] = laeo_algo.evaluate(agent, env, 5, seed=0).success_rate
+        rates[method] = laeo_algo.evaluate(agent, env, 20).success_rate
         closest[method] = _closest_approach(agent, env)
         env.close()
     summary = f"success {rates}, closest approach (m) {closest}"
