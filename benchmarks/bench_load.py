@@ -18,7 +18,8 @@ frames, streamed into the file with ``DatasetWriter``, never all in RAM; about 2
 the uncompressed mmap cache, ``--frames`` scales it) is loaded with ``lazy="mmap"`` and sampled
 the way a hindsight learner samples (a random ``(s_t, s_t+k)`` pair of frames per row), in a
 fresh subprocess: peak RSS (VmHWM), private (anonymous) and file-backed resident memory, for
-plain sampling and with the mapped pages released every 20 batches (``MADV_DONTNEED``).
+plain sampling, with the mapped pages released after each batch (``MADV_DONTNEED``),
+and with the rows read from the cache file by ``os.preadv`` (nothing mapped).
 """
 
 from __future__ import annotations
@@ -39,8 +40,6 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "bench_load.json"
 RESULTS_1X = HERE / "results" / "bench_load_1x_memory.json"
-#: Part 4: batches between two ``MADV_DONTNEED`` releases of the mapped cache pages.
-RELEASE_EVERY = 20
 
 
 def dir_size(path: Path) -> int:
@@ -201,7 +200,7 @@ def measure_memory(path: Path, mode: str, batches: int, batch: int) -> dict:
 
 
 _CHILD_1X = r"""
-import json, mmap, sys, time
+import json, mmap, os, sys, time
 import numpy as np
 import laeo_data
 
@@ -222,6 +221,8 @@ after_load = status()
 split = ds.train
 images, lengths, starts = split.images, np.asarray(split.lengths), np.asarray(split.obs_starts)
 rng = np.random.default_rng(0)
+fd = os.open(images.filename, os.O_RDONLY)
+offset, row_bytes = images.offset, int(np.prod(images.shape[1:]))
 peak = dict(after_load)
 t = time.perf_counter()
 for step in range(steps):
@@ -229,10 +230,18 @@ for step in range(steps):
     ep = rng.integers(0, len(lengths), batch)
     t0 = rng.integers(0, lengths[ep])
     k = 1 + rng.geometric(0.01, batch) % (lengths[ep] - t0)
-    obs = images[starts[ep] + t0].astype(np.float32) / 255.0
-    future = images[starts[ep] + t0 + k].astype(np.float32) / 255.0
+    rows = np.concatenate([starts[ep] + t0, starts[ep] + t0 + k])
+    if release < 0:  # read the rows from the cache file, nothing mapped
+        pixels = np.empty((len(rows), *images.shape[1:]), dtype=np.uint8)
+        flat = pixels.reshape(len(rows), -1)
+        for i, row in enumerate(rows):
+            os.preadv(fd, [flat[i]], offset + int(row) * row_bytes)
+    else:
+        pixels = images[rows]
+    obs = pixels[:batch].astype(np.float32) / 255.0
+    future = pixels[batch:].astype(np.float32) / 255.0
     assert obs.shape == future.shape == (batch, 64, 64, 3)
-    if release and (step + 1) % release == 0:
+    if release > 0 and (step + 1) % release == 0:
         images._mmap.madvise(mmap.MADV_DONTNEED)  # drop this process's mapped pages
     now = status()
     for key in ("RssAnon", "RssFile", "VmRSS"):
@@ -325,16 +334,15 @@ def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> Non
     build.communicate()
     cache_s = time.perf_counter() - t
     runs = {}
-    for release in (0, RELEASE_EVERY):
+    for release in (0, 1, -1):
         res = subprocess.run(
             [sys.executable, "-c", _CHILD_1X, str(path), str(steps), str(batch), str(release)],
             check=True,
             capture_output=True,
             text=True,
         )
-        runs[f"released_every_{release}" if release else "plain"] = json.loads(
-            res.stdout.strip().splitlines()[-1]
-        )
+        name = {0: "mmap", 1: "mmap, released each batch", -1: "pread from the cache"}[release]
+        runs[name] = json.loads(res.stdout.strip().splitlines()[-1])
     cache_files = list(work.glob(f"{path.name}.*.npy"))
     result = {
         "frames": episodes * 51,
@@ -361,12 +369,12 @@ def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> Non
     )
     print(f"  sampling {steps} hindsight batches of {batch} rows (2 frames a row):")
     print(
-        f"  {'':20s}{'after load MB':>14s}{'peak RSS MB':>12s}{'peak anon MB':>13s}"
+        f"  {'':27s}{'after load MB':>14s}{'peak RSS MB':>12s}{'peak anon MB':>13s}"
         f"{'peak file MB':>13s}{'ms/batch':>9s}"
     )
     for name, r in runs.items():
         print(
-            f"  {name:20s}{r['after_load_rss_mb']:14.0f}{r['peak_rss_mb']:12.0f}"
+            f"  {name:27s}{r['after_load_rss_mb']:14.0f}{r['peak_rss_mb']:12.0f}"
             f"{r['peak_anon_mb']:13.0f}"
             f"{r['peak_file_mb']:13.0f}{r['step_ms']:9.1f}"
         )
