@@ -10,7 +10,8 @@ and multi-cell work (``laeo reproduce --jobs N``, the quickstart's seeds)::
     results = run_parallel(train_one_seed, [(0,), (1,), (2,)], jobs=2)  # in order of args
 
 Each job is ``fn(*args)`` with ``fn`` a top-level importable function and ``args`` a tuple of
-picklable values. Workers are *spawned* (never forked: a forked JAX runtime deadlocks) with the
+picklable values. Pinning is what limits a worker to one thread: XLA:CPU (jax 0.10.2) sizes its
+thread pool from the affinity mask and ignores the thread flags (still set for other versions). Workers are *spawned* (never forked: a forked JAX runtime deadlocks) with the
 XLA thread flags already in their environment, so they hold before JAX starts in the worker,
 and each worker pins itself to one core (``os.sched_setaffinity``) before it runs anything.
 Never more workers than the cores this process may use (``os.sched_getaffinity``) or than
