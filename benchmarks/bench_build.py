@@ -238,6 +238,15 @@ def main() -> None:
         "image_episodes_per_s": best_rate,
         "fetch_push_image_medium_1x_min": EPISODES_1X / best_rate / 60,
         "fetch_push_image_10x_h": EPISODES_10X / best_rate / 3600,
+        # The other load takes cores from the builds; with both cores to itself a build could
+        # at best spread its measured CPU time over them.
+        "cpu_bound_what": "ESTIMATE: 1-worker image-build CPU seconds per episode x episodes / "
+        f"{os.cpu_count()} cores (perfect scaling, no other load)",
+        "cpu_bound_1x_min": one["image_cpu_s_per_episode"] * EPISODES_1X / os.cpu_count() / 60,
+        "bare_cpu_bound_1x_min": (bare["cpu_s_per_episode"] + 51e-3 * renderer["cpu_ms_per_frame"])
+        * EPISODES_1X
+        / os.cpu_count()
+        / 60,
     }
     print(
         f"load average at the repeats' starts: {', '.join(f'{x:.1f}' for x in load)} "
@@ -268,7 +277,9 @@ def main() -> None:
     print(
         f"ESTIMATE from {best_rate:.2f} image episodes/s: 1x set ({EPISODES_1X:,} episodes) "
         f"{estimate['fetch_push_image_medium_1x_min']:.0f} min, 10x set "
-        f"{estimate['fetch_push_image_10x_h']:.1f} h"
+        f"{estimate['fetch_push_image_10x_h']:.1f} h; CPU-bound on {os.cpu_count()} idle cores: "
+        f"{estimate['cpu_bound_1x_min']:.0f} min (bare rollout + bare renderer alone: "
+        f"{estimate['bare_cpu_bound_1x_min']:.0f} min)"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
