@@ -13,6 +13,7 @@ import multiprocessing as mp
 import os
 import sys
 import tempfile
+import threading
 import types
 import zipfile
 from collections.abc import Iterable, Iterator, Sequence
@@ -261,16 +262,26 @@ class _EnvCache:
             self._envs.popitem()[1].close()
 
 
-#: This process's env cache while one is open: always in pool and Ray workers, and in the
-#: driver during a :func:`session` or a single-process :func:`run_shards`.
-_ENVS: _EnvCache | None = None
+class _ThreadState(threading.local):
+    """Per thread, so that builds running in two threads of one process never share an env.
+
+    ``envs``: the env cache while one is open (always in pool and Ray workers, and in the
+    driver during a :func:`session` or a single-process :func:`run_shards`); ``session``: the
+    open :func:`session`'s worker pools.
+    """
+
+    envs: _EnvCache | None = None
+    session: _Session | None = None
+
+
+_STATE = _ThreadState()
 
 
 @contextlib.contextmanager
 def _job_env(job: ShardJob) -> Iterator[Any]:
     """The env for ``job``: the process's cached one, else a fresh one closed afterwards."""
-    if _ENVS is not None:
-        yield _ENVS.get(job.env_id, job.env_kwargs)
+    if _STATE.envs is not None:
+        yield _STATE.envs.get(job.env_id, job.env_kwargs)
         return
     env = _make_env(job.env_id, job.env_kwargs)
     try:
@@ -282,15 +293,14 @@ def _job_env(job: ShardJob) -> Iterator[Any]:
 @contextlib.contextmanager
 def _env_cache() -> Iterator[None]:
     """Open this process's env cache for the duration (nested uses share the outer one)."""
-    global _ENVS
-    if _ENVS is not None:
+    if _STATE.envs is not None:
         yield
         return
-    _ENVS = _EnvCache()
+    _STATE.envs = cache = _EnvCache()
     try:
         yield
     finally:
-        cache, _ENVS = _ENVS, None
+        _STATE.envs = None
         cache.close()
 
 
@@ -440,9 +450,9 @@ def _execute(
         return
     workers = max(1, workers or os.cpu_count() or 1)
     items = [(i, jobs[i]) for i in todo]
-    if _SESSION is not None and workers > 1:
+    if _STATE.session is not None and workers > 1:
         # The session's warm workers, even for fewer jobs than workers: they hold the envs.
-        yield from _SESSION.pool(workers).imap_unordered(_run_indexed, items)
+        yield from _STATE.session.pool(workers).imap_unordered(_run_indexed, items)
         return
     workers = min(workers, len(todo))
     if workers == 1:
@@ -462,8 +472,7 @@ def _new_pool(workers: int) -> Any:
 
 def _init_worker() -> None:
     """A pool worker keeps its envs for every shard it runs."""
-    global _ENVS
-    _ENVS = _EnvCache()
+    _STATE.envs = _EnvCache()
 
 
 class _Session:
@@ -484,9 +493,6 @@ class _Session:
             pool.join()
 
 
-_SESSION: _Session | None = None
-
-
 @contextlib.contextmanager
 def session() -> Iterator[None]:
     """Share worker processes and envs among the :func:`run_shards` calls inside.
@@ -497,16 +503,15 @@ def session() -> Iterator[None]:
     backend's workers (and, with one worker, this process's envs) live until it ends. Nested
     sessions share the outer one. The data are the same either way.
     """
-    global _SESSION
-    if _SESSION is not None:
+    if _STATE.session is not None:
         yield
         return
-    _SESSION = _Session()
+    _STATE.session = current = _Session()
     try:
         with _env_cache():
             yield
     finally:
-        current, _SESSION = _SESSION, None
+        _STATE.session = None
         current.close()
 
 
@@ -534,9 +539,8 @@ def _run_indexed(item: tuple[int, ShardJob]) -> tuple[int, dict[str, np.ndarray]
 
 def run_job_cached(job: ShardJob) -> dict[str, np.ndarray]:
     """:func:`run_job` in a long-lived worker process (a Ray worker): it keeps its envs."""
-    global _ENVS
-    if _ENVS is None:
-        _ENVS = _EnvCache()
+    if _STATE.envs is None:
+        _STATE.envs = _EnvCache()
     return run_job(job)
 
 

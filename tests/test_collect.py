@@ -166,7 +166,7 @@ def test_a_process_reuses_its_env_across_shards_and_the_data_do_not_change(tmp_p
     monkeypatch.setattr(collect, "_make_env", counting)
     shards = collect.run_shards(jobs, tmp_path, workers=1, progress=False)
     assert made == ["LAEO/FetchReach-v0"]  # one env for the three shards
-    assert collect._ENVS is None  # ... closed when the run ends
+    assert collect._STATE.envs is None  # ... closed when the run ends
     for one, other in zip(fresh, shards, strict=True):
         for key in one:
             np.testing.assert_array_equal(one[key], other[key], err_msg=key)
@@ -189,7 +189,7 @@ def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatc
         # One job only: it still goes to the session's warm workers, not to a new process.
         second = collect.run_shards(_jobs(2, 2, seed=9), tmp_path / "b", workers=2, progress=False)
     assert pools == [2]
-    assert collect._SESSION is None and collect._ENVS is None
+    assert collect._STATE.session is None and collect._STATE.envs is None
     pooled = collect.concat_shards(first)
     for key in serial:
         np.testing.assert_array_equal(serial[key], pooled[key], err_msg=key)
@@ -248,3 +248,22 @@ def test_render_shards_give_the_frames_of_render_state_and_leave_the_env_as_it_w
     assert len({f.tobytes() for f in frames}) > 1  # the states differ, and so do the frames
     env.close()
     source.close()
+
+
+def test_builds_in_two_threads_never_share_an_env_or_a_session(tmp_path):
+    import threading
+
+    seen = {}
+
+    def other_thread():
+        seen["session"], seen["envs"] = collect._STATE.session, collect._STATE.envs
+        shards = collect.run_shards(_jobs(2, 1), tmp_path / "thread", workers=1, progress=False)
+        seen["lengths"] = [s["lengths"].tolist() for s in shards]
+
+    with collect.session():
+        env = collect._STATE.envs.get("LAEO/FetchReach-v0", {})
+        thread = threading.Thread(target=other_thread)
+        thread.start()
+        thread.join()
+        assert collect._STATE.envs.get("LAEO/FetchReach-v0", {}) is env  # still this thread's
+    assert seen == {"session": None, "envs": None, "lengths": [[50], [50]]}
