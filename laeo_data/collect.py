@@ -450,11 +450,13 @@ def _execute(
         return
     workers = max(1, workers or os.cpu_count() or 1)
     items = [(i, jobs[i]) for i in todo]
-    if _STATE.session is not None and workers > 1:
+    needed = min(workers, len(todo))  # never more processes than jobs (imports cost memory)
+    session = _STATE.session
+    if session is not None and workers > 1 and (needed > 1 or session.has_pool):
         # The session's warm workers, even for fewer jobs than workers: they hold the envs.
-        yield from _STATE.session.pool(workers).imap_unordered(_run_indexed, items)
+        yield from session.pool(needed).imap_unordered(_run_indexed, items)
         return
-    workers = min(workers, len(todo))
+    workers = needed
     if workers == 1:
         with _env_cache():
             for i in todo:
@@ -476,21 +478,28 @@ def _init_worker() -> None:
 
 
 class _Session:
-    """Worker pools kept for the :func:`run_shards` calls of one :func:`session`."""
+    """The worker pool kept for the :func:`run_shards` calls of one :func:`session`."""
 
     def __init__(self) -> None:
-        self._pools: dict[int, Any] = {}
+        self._pool: Any = None
+        self._size = 0
+
+    @property
+    def has_pool(self) -> bool:
+        return self._pool is not None
 
     def pool(self, workers: int) -> Any:
-        if workers not in self._pools:
-            self._pools[workers] = _new_pool(workers)
-        return self._pools[workers]
+        """A pool of at least ``workers`` processes (a smaller one is replaced)."""
+        if self._pool is None or self._size < workers:
+            self.close()
+            self._pool, self._size = _new_pool(workers), workers
+        return self._pool
 
     def close(self) -> None:
-        while self._pools:
-            pool = self._pools.popitem()[1]
-            pool.terminate()
-            pool.join()
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool, self._size = None, 0
 
 
 @contextlib.contextmanager

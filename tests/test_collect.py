@@ -190,6 +190,9 @@ def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatc
         second = collect.run_shards(_jobs(2, 2, seed=9), tmp_path / "b", workers=2, progress=False)
     assert pools == [2]
     assert collect._STATE.session is None and collect._STATE.envs is None
+    with collect.session():  # never more processes than a round has jobs
+        collect.run_shards(_jobs(2, 2, seed=9), tmp_path / "c", workers=2, progress=False)
+    assert pools == [2]  # one job and no pool yet: it ran in this process
     pooled = collect.concat_shards(first)
     for key in serial:
         np.testing.assert_array_equal(serial[key], pooled[key], err_msg=key)
