@@ -124,17 +124,18 @@ def run(
 def report(result: QuickstartResult) -> str:
     """The lines the quickstart prints at the end."""
     n = len(result.seeds)
+    seeds = f"{n} training seed{'s' if n != 1 else ''}"
     lines = [
         f"\n{result.dataset}: any-step success over {result.episodes} evaluation episodes per run "
         f"(reset seeds from {EVAL_SEED}, pre-solved resets skipped), {result.steps} gradient "
-        f"steps per run, {n} training seeds",
+        f"steps per run, {seeds}",
     ]
     for method in METHODS:
         s = result.success[method]
         per_seed = ", ".join(f"{v:.0%}" for v in s.values)
         lines.append(
             f"  {method.upper():4s} success rate: {s.mean:.1%} ± {s.stderr:.1%} "
-            f"(mean ± s.e. over {n} seeds; per seed {per_seed})"
+            f"(mean ± s.e. over {n} seed{'s' if n != 1 else ''}; per seed {per_seed})"
         )
     lines.append(f"  total time {result.seconds / 60:.1f} min with {result.jobs} processes")
     return "\n".join(lines)
