@@ -316,8 +316,3 @@ def get_config(preset: Any = None, method: str | None = None, **overrides: Any) 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
     """JSON-able dict of a config."""
     return dataclasses.asdict(cfg)
-
-
-def config_from_dict(d: dict[str, Any], method: str = "laeo") -> Any:
-    """Inverse of :func:`config_to_dict` for ``method`` (unknown keys are an error)."""
-    return CONFIG_CLASSES[method](**d)

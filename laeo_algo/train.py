@@ -3,7 +3,6 @@ atomic checkpoints and a guard against non-finite losses."""
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -142,8 +141,3 @@ def train_loop(
     if t_start is not None and step > step_start:
         log.steps_per_second = (step - step_start) / max(time.perf_counter() - t_start, 1e-9)
     return state, log
-
-
-def steps_to_calls(steps: int, steps_per_call: int) -> int:
-    """Number of jitted calls a run of ``steps`` makes (for docs/benchmarks)."""
-    return math.ceil(steps / steps_per_call)

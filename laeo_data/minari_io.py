@@ -282,10 +282,6 @@ def export_minari(
     return out
 
 
-def _is_image_space(space: gym.Space) -> bool:
-    return isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
-
-
 def _leaves(obs: Any, prefix: str = "") -> list[tuple[str, np.ndarray]]:
     if isinstance(obs, Mapping):
         out = []
