@@ -13,34 +13,12 @@ import contextlib
 import json
 import os
 import sys
-import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 from laeo_algo.config import CONFIG_CLASSES, PRESETS
 from laeo_algo.errors import LaeoAlgoError
-
-EXIT_RUNTIME = 1
-EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """A bad command-line argument, found before any work starts (exit status 2)."""
-
-
-def _int_at_least(low: int) -> Any:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
-        return value
-
-    parse.__name__ = f"int>={low}"
-    return parse
+from laeo_data.cli_common import UsageError, int_at_least, one_line, run_command
 
 
 def _check_writable_dir(path: Path, what: str) -> None:
@@ -109,7 +87,7 @@ def _train(args: argparse.Namespace) -> None:
         cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
     except (KeyError, TypeError, ValueError) as err:
         raise UsageError(
-            f"--preset {args.preset} --method {args.method}: {_one_line(err)}"
+            f"--preset {args.preset} --method {args.method}: {one_line(err)}"
         ) from None
     _check_writable_dir(out, "--out")  # before loading or training anything
     dataset = laeo_data.load(args.dataset)
@@ -236,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
     )
     sub = p.add_subparsers(dest="command", required=True)
-    positive, non_negative = _int_at_least(1), _int_at_least(0)
+    positive, non_negative = int_at_least(1), int_at_least(0)
     t = sub.add_parser(
         "train",
         parents=[common],
@@ -320,34 +298,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _one_line(err: BaseException) -> str:
-    message = err.args[0] if isinstance(err, KeyError) and err.args else err
-    return " ".join(str(message).split()) or type(err).__name__
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``laeo`` script: 0 on success, 1 runtime error, 2 usage error."""
     args = build_parser().parse_args(argv)  # bad arguments exit 2 here, before any work
     from laeo_algo.train import NonFiniteLossError
     from laeo_data.dataset import DatasetError
 
-    error: BaseException
-    try:
-        args.func(args)
-        return 0
-    except UsageError as err:
-        code, error = EXIT_USAGE, err
-    except (LaeoAlgoError, DatasetError, NonFiniteLossError) as err:
-        code, error = EXIT_RUNTIME, err
-    except OSError as err:  # a full disk, a file that vanished mid-run
-        code, error = EXIT_RUNTIME, err
-    except KeyboardInterrupt:
-        print(f"laeo {args.command}: interrupted", file=sys.stderr)
-        return 130
-    if args.debug:
-        traceback.print_exception(error)
-    print(f"laeo {args.command}: error: {_one_line(error)}", file=sys.stderr)
-    return code
+    # OSError: a full disk, a file that vanished mid-run.
+    return run_command("laeo", args, (LaeoAlgoError, DatasetError, NonFiniteLossError, OSError))
 
 
 if __name__ == "__main__":

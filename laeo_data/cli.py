@@ -11,27 +11,11 @@ import argparse
 import json
 import os
 import sys
-import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-EXIT_RUNTIME = 1
-EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """A bad command-line argument, found before any work starts (exit status 2)."""
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
+from laeo_data.cli_common import UsageError, int_at_least, run_command
 
 
 def _recipe_episodes(recipes: Any, recipe: Any) -> int | None:
@@ -181,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     build = add("build", help="build named datasets from their recipes")
     build.add_argument("names", nargs="+")
     build.add_argument(
-        "--workers", type=_positive_int, default=None, help="worker processes, >= 1 (all cores)"
+        "--workers", type=int_at_least(1), default=None, help="worker processes, >= 1 (all cores)"
     )
     build.add_argument("--force", action="store_true", help="rebuild even if the file exists")
     build.add_argument(
@@ -234,36 +218,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line(err: BaseException) -> str:
-    message = err.args[0] if isinstance(err, KeyError) and err.args else err
-    return " ".join(str(message).split()) or type(err).__name__
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``laeo-data``: 0 on success, 1 runtime error, 2 usage error."""
     parser = build_parser()
     args = parser.parse_args(argv)  # usage errors exit 2 here, before any work
     from laeo_data.dataset import DatasetError
 
-    error: BaseException
-    try:
-        return args.func(args)
-    except UsageError as err:
-        code, error = EXIT_USAGE, err
-    except DatasetError as err:
-        code, error = EXIT_RUNTIME, err
-    except ImportError as err:  # an optional extra (minari, ray) is not installed
-        code, error = EXIT_RUNTIME, err
-    # Recipes and builds report problems with these (a band check, a bad recipe file, a disk).
-    except (KeyError, ValueError, RuntimeError, OSError) as err:
-        code, error = EXIT_RUNTIME, err
-    except KeyboardInterrupt:
-        print(f"laeo-data {args.command}: interrupted", file=sys.stderr)
-        return 130
-    if args.debug:
-        traceback.print_exception(error)
-    print(f"laeo-data {args.command}: error: {_one_line(error)}", file=sys.stderr)
-    return code
+    # Recipes and builds report problems with KeyError, ValueError, RuntimeError or OSError (a
+    # band check, a bad recipe file, a disk); ImportError: an optional extra is not installed.
+    runtime = (DatasetError, ImportError, KeyError, ValueError, RuntimeError, OSError)
+    return run_command("laeo-data", args, runtime)
 
 
 if __name__ == "__main__":

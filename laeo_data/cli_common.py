@@ -1,0 +1,63 @@
+"""What the ``laeo-data`` and ``laeo`` command lines share: exit codes, the usage-error type,
+integer argument parsing and the one-line error report around a subcommand."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Callable
+
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad command-line argument, found before any work starts (exit status 2)."""
+
+
+def int_at_least(low: int) -> Callable[[str], int]:
+    """An argparse ``type`` accepting whole numbers ``>= low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
+def one_line(err: BaseException) -> str:
+    """The error's message on one line (a KeyError's key without its repr quotes)."""
+    message = err.args[0] if isinstance(err, KeyError) and err.args else err
+    return " ".join(str(message).split()) or type(err).__name__
+
+
+def run_command(
+    prog: str, args: argparse.Namespace, runtime_errors: tuple[type[BaseException], ...]
+) -> int:
+    """Run ``args.func(args)``; report a usage or runtime error as one line on stderr.
+
+    Returns 0 on success (or the subcommand's own status), ``EXIT_USAGE`` for a
+    :class:`UsageError`, ``EXIT_RUNTIME`` for one of ``runtime_errors``, 130 on Ctrl-C. The
+    traceback is printed too when ``args.debug`` is set; any other exception propagates.
+    """
+    error: BaseException
+    try:
+        status = args.func(args)
+        return 0 if status is None else int(status)
+    except UsageError as err:
+        code, error = EXIT_USAGE, err
+    except runtime_errors as err:
+        code, error = EXIT_RUNTIME, err
+    except KeyboardInterrupt:
+        print(f"{prog} {args.command}: interrupted", file=sys.stderr)
+        return 130
+    if args.debug:
+        traceback.print_exception(error)
+    print(f"{prog} {args.command}: error: {one_line(error)}", file=sys.stderr)
+    return code
