@@ -1,6 +1,6 @@
 """Cross-entropy method (CEM) over a trained critic: act without a policy network.
 
-Per env step (SPEC section 4, paper appendix "Multitask Critic Experiments"): ``iterations``
+Per env step (paper appendix "Multitask Critic Experiments"; docs/algorithm.md): ``iterations``
 (10) rounds; each draws ``population`` (10,000) actions from N(mean, cov) (start: mean 0,
 cov ``init_var`` * I = 2 I), clips them to [-1, 1], scores them with ``min_h f_h(s, a, g)`` for
 ONE success example g, refits mean and full covariance to the ``elites`` (2,000) best, and the

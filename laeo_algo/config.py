@@ -1,7 +1,7 @@
 """Typed configurations of every method (LAEO and the baselines), with named presets.
 
 Each method has a frozen config dataclass (:data:`CONFIG_CLASSES`) and the same presets
-(:data:`METHOD_PRESETS`): ``paper`` is SPEC section 4 verbatim (it runs unchanged on a GPU);
+(:data:`METHOD_PRESETS`): ``paper`` is the paper's hyper-parameters (docs/algorithm.md, "Presets") (it runs unchanged on a GPU);
 ``small`` (one shared set of overrides, applied to the fields a method has) learns in minutes on
 a 2-core CPU. Configs hash, compare and round-trip through JSON (checkpoints store them with
 :func:`config_to_dict`).

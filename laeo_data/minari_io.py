@@ -487,7 +487,7 @@ def _read_sidecar(path: Path) -> SuccessExamples | None:
 
 
 def _pool_examples(train: Split, n: int, seed: int, mds: Any) -> SuccessExamples:
-    """Every successful observation, shuffled with ``seed``, first ``n`` kept (SPEC default)."""
+    """Every successful observation, shuffled with ``seed``, first ``n`` kept (as a recipe builds its pool)."""
     rows = np.flatnonzero(train.success)
     if len(rows) == 0:
         raise DatasetError(

@@ -1,6 +1,6 @@
 """End to end: a LAEO critic trained on RandomX drawer data, used by CEM on the multitask drawer.
 
-SPEC section 5 item 7 (paper appendix "Multitask Critic"): train the critic on RandomX data,
+Experiment 7 of docs/results/README.md (paper appendix "Multitask Critic"): train the critic on RandomX data,
 then at test time run CEM over ``min_h f_h(s, a, g)`` with ``g`` one success example of a
 multitask task. The critic here: the ``small`` preset, 12,000 steps on
 ``sawyer_drawer_random_x_medium_small`` (90 train episodes), training seed 0.

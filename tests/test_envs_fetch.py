@@ -1,4 +1,4 @@
-"""Fetch environments, their cameras and scripted experts (SPEC section 1)."""
+"""Fetch environments, their cameras and scripted experts (docs/environments.md)."""
 
 from __future__ import annotations
 

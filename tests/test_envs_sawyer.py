@@ -164,7 +164,7 @@ def test_sim_state_restores_observation_and_continuation() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Task set-up (SPEC constants)
+# Task set-up (the constants of docs/environments.md)
 # --------------------------------------------------------------------------------------------
 
 
@@ -283,7 +283,7 @@ def test_expert_success_rate(env_id: str, kwargs: dict) -> None:
 
 
 def test_metaworld_close_policy_reaches_tight_threshold() -> None:
-    """SPEC: the 0.01 DrawerClose threshold is reached by pressing slightly past the stop."""
+    """docs/environments.md: the 0.01 DrawerClose threshold is reached by pressing slightly past the stop."""
     env = _make(CLOSE)
     expert = scripted_expert(env)
     obs, info = env.reset(seed=0)

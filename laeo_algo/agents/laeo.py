@@ -1,4 +1,4 @@
-"""LAEO: contrastive example-based control (Hatch et al. 2023), SPEC section 4.
+"""LAEO: contrastive example-based control (Hatch et al. 2023); see docs/algorithm.md.
 
 Critic: twin contrastive critics f(s, a, s_f) = phi(s, a) . psi(s_f) trained by binary NCE with
 in-batch negatives on hindsight positives (no target network). Actor: tanh-Gaussian trained on

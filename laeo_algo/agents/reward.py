@@ -1,4 +1,4 @@
-"""Learned-reward TD3+BC: the shared core of ORIL and PURL (SPEC section 4 baselines).
+"""Learned-reward TD3+BC: the shared core of ORIL and PURL (docs/algorithm.md, "Baselines").
 
 A reward classifier D(s) = sigmoid(MLP(s)) (paper: 1024-1024-1, ReLU) is trained to separate
 success examples (positives, drawn uniformly with replacement, B per step) from dataset states

@@ -202,7 +202,7 @@ class TD3BCOracleAgent(TD3BCAgent):
 
     An UPPER BOUND, not an example-based method: it reads ``Split.success``, information that
     LAEO, ORIL, PURL, GCRL and BC never see (it is the only agent with ``needs_success``). This is
-    what the reference code's "ORIL/PURL" effectively trained (SPEC section 4).
+    what the reference code's "ORIL/PURL" effectively trained (docs/algorithm.md, "Baselines").
     """
 
     name: ClassVar[str] = "td3bc_oracle"

@@ -1,4 +1,4 @@
-"""The paper's seven experiments (SPEC section 5) as lists of cells, at three scales.
+"""The paper's seven experiments (docs/results/README.md) as lists of cells, at three scales.
 
 A *cell* is one training run (dataset, method, seed, number of success examples) and the
 evaluations made with the trained agent. Experiments share cells where the paper's do (the
@@ -106,7 +106,7 @@ SCALES: dict[str, Scale] = {
         num_examples=(1, 10, 50, 100, 200),
         cem=CEMConfig(),
         cem_episodes=20,
-        description="the paper's datasets and networks (SPEC section 4); for a GPU machine",
+        description="the paper's datasets and networks (docs/algorithm.md); for a GPU machine",
     ),
 }
 

@@ -2,7 +2,7 @@
 
 Each env *composes* a gymnasium-robotics v4 Fetch env (mujoco bindings) and uses its model,
 data and action mapping, but owns reset, observation and success so that they follow the LAEO
-contract (SPEC section 1):
+contract (docs/environments.md):
 
 * fixed goals, no goal noise; the goal is not part of the observation;
 * the observation is Fetch's ``observation`` vector (10-D Reach, 25-D Push) as float32, or a
@@ -40,7 +40,7 @@ class FetchTask:
     """The constants of one Fetch task."""
 
     inner: type  # gymnasium-robotics v4 env class that provides model, data and action mapping
-    goal: tuple[float, float, float]  # fixed goal (SPEC)
+    goal: tuple[float, float, float]  # fixed goal (docs/environments.md)
     state_dim: int  # length of Fetch's ``observation`` vector
     camera: str  # default camera preset
     has_object: bool

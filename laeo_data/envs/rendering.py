@@ -5,7 +5,7 @@ needs OpenGL) and reused for every later frame and every camera: the camera is a
 camera (lookat, distance, azimuth, elevation), so switching presets costs nothing.
 
 Design choices, each measured on the 2-core CPU build machine with Mesa EGL (see
-``docs/_fetch_notes.md``):
+docs/environments.md, "Fetch environments"):
 
 * Multisampling is disabled (``model.vis.quality.offsamples = 0`` before the GL context exists):
   at 64x64 anti-aliasing only blurs edges, and it made each frame 1.7-2.2x slower.
@@ -49,7 +49,7 @@ class CameraPreset:
         cam.elevation = self.elevation
 
 
-#: The Fetch camera presets (SPEC section 1, from the reference code).
+#: The Fetch camera presets (from the paper's reference code; docs/environments.md).
 CAMERAS: dict[str, CameraPreset] = {
     "reach": CameraPreset(lookat=(1.2, 0.8, 0.5), distance=1.4, azimuth=120.0, elevation=-30.0),
     "push": CameraPreset(lookat=(1.25, 0.8, 0.4), distance=0.65, azimuth=90.0, elevation=-40.0),
@@ -62,7 +62,7 @@ CAMERAS: dict[str, CameraPreset] = {
 #: (mujoco.mjNGROUP is 6, so groups are 0..5; 5 is unused by the bundled models.)
 HIDDEN_GROUP = 5
 
-#: Default image size (SPEC: render at 64x64 directly, never downscale).
+#: Default image size (rendered at 64x64 directly, never downscaled).
 IMAGE_SIZE = 64
 
 #: Upper bound on scene geoms; the LAEO scenes have well under 200, MuJoCo's default is 10000.

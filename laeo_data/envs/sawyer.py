@@ -3,14 +3,14 @@
 Each env composes one metaworld v3 env (``SawyerWindowOpenEnvV3`` or ``SawyerDrawerCloseEnvV3``)
 for its model, its mocap control and its hand reset, and replaces everything task-specific:
 
-* the object placement is frozen to the SPEC values (metaworld's own random object placement is
+* the object placement is frozen to the values of docs/environments.md (metaworld's own random object placement is
   disabled by freezing its ``rand_vec``), and the only randomness left (window slide, drawer
   opening, drawer X) is drawn from this env's ``np_random``, so ``reset(seed=)`` reproduces an
   episode exactly;
 * the observation is the state only (no goal half): ``[tcp xyz, handle x]`` (window),
   ``[tcp xyz, drawer y]`` (drawer close) or ``[tcp xyz, drawer x, drawer y]`` (random-X and
   multitask), float32;
-* success is the SPEC rule, ``reward = float(is_success)`` (an oracle: LAEO never trains on it),
+* success is the task's distance rule (docs/environments.md), ``reward = float(is_success)`` (an oracle: LAEO never trains on it),
   ``terminated`` is always False and the registered ``TimeLimit`` (150 steps) truncates.
 
 Simulator state. ``sim_state()`` returns copies of ``qpos``/``qvel``. The mocap body that drives
@@ -42,7 +42,7 @@ from laeo_data._gl import gl_help
 from laeo_data.envs.base import LAEOEnv, ScriptedExpert, check_action
 
 # --------------------------------------------------------------------------------------------
-# Task constants (SPEC section 1, "Sawyer details"; measured values in docs/_sawyer_notes.md).
+# Task constants (specified and measured values in docs/environments.md, "Sawyer environments").
 # --------------------------------------------------------------------------------------------
 
 #: Window: body position, handle site, goal x, success radius, slide range drawn at reset.
@@ -91,11 +91,11 @@ class DrawerTask:
     threshold: float
 
 
-#: DrawerClose (SPEC: drawer qpos U(−0.15, 0), 3-D threshold 0.01) and RandomX (threshold 0.02).
+#: DrawerClose (drawer qpos U(−0.15, 0), 3-D threshold 0.01) and RandomX (threshold 0.02).
 DRAWER_CLOSE_TASK = DrawerTask("close", (-0.15, 0.0), "drawer", (0.0, 0.74, 0.09), 0.01)
 RANDOM_X_TASK = DrawerTask("close", (-0.15, -0.1), "drawer", (0.0, 0.74, 0.09), 0.02)
 
-#: The multitask table (SPEC): drawer qpos range at reset and success per task.
+#: The multitask table (docs/environments.md): drawer qpos range at reset and success per task.
 MULTITASK_TASKS: dict[str, DrawerTask] = {
     t.name: t
     for t in (
