@@ -25,41 +25,8 @@ DATASETS = ("fetch_push_medium_small", "fetch_reach_biased_small")
 METHODS = ("laeo", "bc")
 
 
-def run_one(dataset: str, method: str, normalize: bool, seed: int, steps: int, episodes: int):
-    """Fit and evaluate one configuration (top-level: runs in a worker process)."""
-    import laeo_data
-    from laeo_algo import evaluate, fit, get_config
-    from laeo_algo.evaluate import EVAL_SEED
-
-    started = time.time()
-    data = laeo_data.load(dataset, quiet=True)
-    cfg = get_config("small", method=method, normalize_obs=normalize)
-    agent = fit(data, cfg, method=method, steps=steps, seed=seed, progress=False, eval_every=0)
-    env = data.recover_env()
-    try:
-        res = evaluate(agent, env, episodes, seed=EVAL_SEED)
-    finally:
-        env.close()
-    last = agent.log.metrics[-1] if agent.log.metrics else {}
-    return {
-        "dataset": dataset,
-        "dataset_sha256": data.metadata.get("content_sha256"),
-        "method": method,
-        "normalize_obs": normalize,
-        "seed": seed,
-        "steps": steps,
-        "episodes": episodes,
-        "success_rate": res.success_rate,
-        "skipped_seeds": [int(s) for s in res.skipped_seeds],
-        "reset_options": res.reset_options,
-        "critic_acc": last.get("critic_acc"),
-        "compute_dtype": getattr(cfg, "compute_dtype", "float32"),
-        "seconds": round(time.time() - started, 1),
-    }
-
-
 def _key(r: dict[str, Any]) -> tuple[Any, ...]:
-    return (r["dataset"], r["method"], r["normalize_obs"], r["seed"], r["steps"], r["episodes"])
+    return (r["dataset"], r["method"], r["seed"], r["steps"], r["episodes"], r["normalize_obs"])
 
 
 def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
@@ -98,6 +65,7 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
 
 def main(argv: list[str] | None = None) -> None:
     from laeo_algo.parallel import imap_parallel
+    from laeo_algo.quickstart import fit_and_evaluate
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--datasets", nargs="+", default=list(DATASETS))
@@ -120,16 +88,16 @@ def main(argv: list[str] | None = None) -> None:
     done = {_key(r) for r in runs}
     # Headline first (standardised inputs, first dataset), so a cut-short run has it.
     tasks = [
-        (ds, m, norm, seed, args.steps, args.episodes)
+        (ds, m, seed, args.steps, args.episodes, norm)
         for ds in args.datasets
         for norm in (True, False)
         for seed in range(args.seeds)
         for m in METHODS
     ]
-    todo = [t for t in tasks if (t[0], t[1], t[2], t[3], t[4], t[5]) not in done]
+    todo = [t for t in tasks if t not in done]  # a task tuple is its record's _key
     print(f"{len(tasks)} runs, {len(todo)} to do, {args.jobs} processes", flush=True)
     started = time.time()
-    for i, (_, r) in enumerate(imap_parallel(run_one, todo, args.jobs), 1):
+    for i, (_, r) in enumerate(imap_parallel(fit_and_evaluate, todo, args.jobs), 1):
         with log.open("a") as f:
             f.write(json.dumps(r) + "\n")
         runs.append(r)
@@ -138,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
             f"seed {r['seed']}: {r['success_rate']:.0%} ({r['seconds']:.0f} s)",
             flush=True,
         )
-    wanted = {t for t in tasks}
+    wanted = set(tasks)
     selected = [r for r in runs if _key(r) in wanted]
     text, rows = table(selected)
     print(text)

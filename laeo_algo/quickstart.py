@@ -42,30 +42,42 @@ class QuickstartResult:
 
 
 def fit_and_evaluate(
-    dataset: str, method: str, seed: int, steps: int, episodes: int
+    dataset: str, method: str, seed: int, steps: int, episodes: int, normalize_obs: bool = True
 ) -> dict[str, Any]:
-    """One run: fit ``method`` (``small`` preset) on the named dataset and evaluate it.
+    """One run: fit ``method`` (``small`` preset) on ``dataset`` (a name or path) and evaluate it
+    with the standard protocol; returns the run's JSON-able record.
 
     Top-level so that worker processes can run it; the dataset is already built by the parent.
     """
     import laeo_data
     from laeo_algo.api import fit
+    from laeo_algo.config import get_config
     from laeo_algo.evaluate import evaluate
 
     started = time.time()
     data = laeo_data.load(dataset, quiet=True)
-    agent = fit(data, "small", method=method, steps=steps, seed=seed, progress=False, eval_every=0)
+    cfg = get_config("small", method=method, normalize_obs=normalize_obs)
+    agent = fit(data, cfg, method=method, steps=steps, seed=seed, progress=False, eval_every=0)
     env = data.recover_env()
     try:
         res = evaluate(agent, env, episodes, seed=EVAL_SEED)
     finally:
         env.close()
+    last = agent.log.metrics[-1] if agent.log.metrics else {}
     return {
+        "dataset": dataset,
+        "dataset_sha256": data.metadata.get("content_sha256"),
         "method": method,
+        "normalize_obs": normalize_obs,
         "seed": seed,
+        "steps": steps,
+        "episodes": episodes,
         "success_rate": res.success_rate,
-        "skipped": res.skipped,
-        "seconds": time.time() - started,
+        "skipped_seeds": [int(s) for s in res.skipped_seeds],
+        "reset_options": res.reset_options,
+        "critic_acc": last.get("critic_acc"),
+        "compute_dtype": cfg.compute_dtype,
+        "seconds": round(time.time() - started, 1),
     }
 
 
@@ -103,7 +115,7 @@ def run(
         print(
             f"  [{done}/{len(tasks)}] {out['method'].upper():4s} seed {out['seed']}: "
             f"{out['success_rate']:.1%} over {episodes} episodes "
-            f"({out['skipped']} pre-solved resets skipped), {out['seconds']:.0f} s",
+            f"({len(out['skipped_seeds'])} pre-solved resets skipped), {out['seconds']:.0f} s",
             flush=True,
         )
     order = range(seeds)
@@ -115,7 +127,7 @@ def run(
         success={
             m: SeedSummary.of([runs[(m, s)]["success_rate"] for s in order], order) for m in METHODS
         },
-        skipped={m: tuple(runs[(m, s)]["skipped"] for s in order) for m in METHODS},
+        skipped={m: tuple(len(runs[(m, s)]["skipped_seeds"]) for s in order) for m in METHODS},
         jobs=n_jobs,
         seconds=time.time() - started,
     )
