@@ -9,6 +9,30 @@ import numpy as np
 
 from laeo_data.dataset import Dataset, SuccessExamples, concat_episodes
 
+#: Tiny networks and batches for fast tests; each method takes the fields its config has.
+TINY_OVERRIDES: dict[str, Any] = {
+    "critic_hidden": (32, 32),
+    "actor_hidden": (32, 32),
+    "reward_hidden": (32, 32),
+    "repr_dim": 16,
+    "batch_size": 32,
+    "image_batch_size": 16,
+    "steps_per_call": 10,
+    "conv_layers": ((4, 4, 2),),
+}
+
+
+def tiny(method: str, **overrides: Any) -> Any:
+    """The ``small`` preset of ``method`` shrunk by :data:`TINY_OVERRIDES`, then ``overrides``."""
+    import dataclasses
+
+    from laeo_algo.config import CONFIG_CLASSES, get_config
+
+    names = {f.name for f in dataclasses.fields(CONFIG_CLASSES[method])}
+    tiny_fields = {k: v for k, v in TINY_OVERRIDES.items() if k in names}
+    return get_config("small", method=method, **{**tiny_fields, **overrides})
+
+
 GOAL = np.array([0.6, 0.6], dtype=np.float32)
 RADIUS = 0.15
 STEP = 0.1

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from algo_helpers import PointEnv, point_dataset
+from algo_helpers import PointEnv, point_dataset, tiny
 
 import laeo_algo
 from laeo_algo.agents import AGENTS, METHODS
@@ -18,24 +18,6 @@ from laeo_algo.agents.oril import bce_loss
 from laeo_algo.agents.purl import pu_loss
 from laeo_algo.config import CONFIG_CLASSES, get_config
 from laeo_algo.sampler import device_data, sample_transitions
-
-_TINY = {
-    "critic_hidden": (32, 32),
-    "actor_hidden": (32, 32),
-    "reward_hidden": (32, 32),
-    "repr_dim": 16,
-    "batch_size": 32,
-    "image_batch_size": 16,
-    "steps_per_call": 10,
-    "conv_layers": ((4, 4, 2),),
-}
-
-
-def tiny(method: str, **kw):
-    names = {f.name for f in dataclasses.fields(CONFIG_CLASSES[method])}
-    return get_config(
-        "small", method=method, **{**{k: v for k, v in _TINY.items() if k in names}, **kw}
-    )
 
 
 def _fit(ds, method: str, steps: int = 20, **kw):

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from algo_helpers import point_dataset
+from algo_helpers import point_dataset, tiny
 
 import laeo_algo
 from laeo_algo.cem import CEMConfig, CEMPolicy
@@ -16,28 +16,11 @@ from laeo_algo.errors import CheckpointError
 from laeo_algo.normalization import STD_FLOOR, ObsNormalizer
 from laeo_algo.sampler import device_data
 
-TINY = dict(
-    critic_hidden=(32, 32),
-    repr_dim=16,
-    actor_hidden=(32, 32),
-    reward_hidden=(32, 32),
-    batch_size=32,
-    steps_per_call=10,
-)
-
-
-def tiny(method: str, **kw):
-    fields = set(laeo_algo.config.CONFIG_CLASSES[method].__dataclass_fields__)
-    return laeo_algo.get_config(
-        "small", method=method, **{k: v for k, v in {**TINY, **kw}.items() if k in fields}
-    )
-
 
 @pytest.fixture(scope="module")
 def ds():
-    # Shift and scale the point data so raw and standardised inputs differ clearly.
-    d = point_dataset(seed=3, episodes=40, n_examples=10)
-    return d
+    # Point data in [-1, 1]^2 (std about 0.5): standardising it changes the inputs clearly.
+    return point_dataset(seed=3, episodes=40, n_examples=10)
 
 
 def test_statistics_are_the_train_split_mean_and_floored_std() -> None:
