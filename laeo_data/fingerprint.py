@@ -299,10 +299,10 @@ def record(names: Sequence[str]) -> None:
             "expert_rollouts": check.expert_rollouts,
             "sha256": check.actual,
         }
-        base = name.removesuffix(recipes.SMALL_SUFFIX)
-        path = recipes.recipe_file(base)
+        base = recipe.name.removesuffix(recipes.SMALL_SUFFIX)
+        path = recipes.recipe_file(base, recipe.version)
         raw = json.loads(path.read_text())
-        if name == base:
+        if recipe.name == base:
             raw["fingerprint"] = entry
         elif raw.get("fingerprint") != entry:
             raw.setdefault("small", {})["fingerprint"] = entry
@@ -320,15 +320,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args or args[0] not in ("check", "record"):
         print(__doc__)
         return 2
-    names = args[1:] or recipes.known_names()
     if args[0] == "record":
-        record(names)
+        record(args[1:] or recipes.known_names())
         return 0
     failed = 0
-    for name in names:
-        check = rebuild(recipes.get_recipe(name))
+    chosen = [recipes.get_recipe(n) for n in args[1:]] or recipes.all_recipes()
+    for recipe in chosen:
+        check = rebuild(recipe)
         failed += check.recorded and not check.matches
-        print(f"{name}: {check.describe()}")
+        print(f"{recipe.name} v{recipe.version}: {check.describe()}")
     return 1 if failed else 0
 
 

@@ -1445,60 +1445,77 @@ def _recipes_module() -> Any:
 
 
 def resolve_path(
-    name_or_path: str | os.PathLike[str], *, build: bool = True, progress: bool = True
+    name_or_path: str | os.PathLike[str],
+    *,
+    build: bool = True,
+    progress: bool = True,
+    version: int | None = None,
+    quiet: bool = False,
 ) -> Path:
-    """Turn a dataset name, ``name-vN`` or path into a local file, building it if allowed."""
+    """Turn a dataset name, ``name-vN`` or path into a local file, building it if allowed.
+
+    A name without a version means the latest version that has a recipe (a name without a
+    recipe: the latest local file). When older versions of it are on disk, a one-line notice
+    says so (unless ``quiet``).
+    """
     if paths.looks_like_path(name_or_path):
         return Path(name_or_path).expanduser()
     spec = str(name_or_path)
-    found = paths.resolve(spec)
-    if found is not None:
-        return found
-    name, version = paths.parse_name(spec)
+    name, pinned = paths.parse_name(spec)
+    if version is not None:
+        if pinned is not None and pinned != version:
+            raise DatasetError(
+                f"{spec!r} pins version {pinned} but version={version} was passed",
+                fix="pin the version once, in the name or as version=",
+            )
+        pinned = version
+    root = paths.data_dir()
+    local = paths.local_datasets().get(name, {})
     recipes = _recipes_module()
-    recipe_names: list[str] = []
+    recipe_versions: list[int] = []
     if recipes is not None:
         with contextlib.suppress(Exception):
-            recipe_names = list(recipes.known_names())
-    root = paths.data_dir()
-    if name not in recipe_names:
-        local = paths.local_datasets().get(name)
-        if local:  # the name exists, only the pinned version does not
+            recipe_versions = list(recipes.versions(name))
+    if not recipe_versions:  # a dataset the user made: only what is on disk
+        if local and (pinned is None or pinned in local):
+            return local[max(local) if pinned is None else pinned]
+        if local:
             raise DatasetError(
-                f"version {version} of dataset {name!r} is not in {root}; local versions: "
+                f"version {pinned} of dataset {name!r} is not in {root}; local versions: "
                 f"{sorted(local)}",
                 path=root,
             )
-        known = _known_names()
         raise DatasetError(
-            f"unknown dataset {spec!r}. Known datasets: {', '.join(known) or '(none)'}",
+            f"unknown dataset {spec!r}. Known datasets: {', '.join(_known_names()) or '(none)'}",
             path=root,
             fix="pick one of those names, or pass a path to a .h5 file",
         )
-    if version is not None:
-        recipe_version = version
-        with contextlib.suppress(Exception):
-            recipe_version = recipes.get_recipe(name).version
-        if recipe_version != version:
-            raise DatasetError(
-                f"dataset {name!r} version {version} is not in {root}, and its recipe builds "
-                f"version {recipe_version}",
-                path=root,
-                fix=f"load {name!r} (latest) or copy the -v{version} file into {root}",
-            )
+    want = max(recipe_versions) if pinned is None else pinned
+    older = sorted(v for v in local if v < want)
+    if pinned is None and older and not quiet:
+        print(
+            f"laeo_data: {name!r} v{want} is the latest; v{', v'.join(map(str, older))} also on "
+            f"disk (load({name!r}, version={older[-1]}) to use it)",
+            file=sys.stderr,
+        )
+    if want in local:
+        return local[want]
+    if want not in recipe_versions:
+        raise DatasetError(
+            f"dataset {name!r} version {want} is not in {root} and has no recipe; recipe "
+            f"versions: {', '.join(f'v{v}' for v in recipe_versions)}",
+            path=root,
+            fix=f"load {name!r} (latest) or copy the -v{want} file into {root}",
+        )
     if not build:
         raise DatasetError(
-            f"dataset {spec!r} is not built yet (looked in {root})",
+            f"dataset {name!r} v{want} is not built yet (looked in {root})",
             path=root,
-            fix=f"build it with `laeo-data build {name}`, or pass build=True",
+            fix=f"build it with `laeo-data build {name}-v{want}`, or pass build=True",
         )
-    print(f"laeo_data: building dataset {name!r} into {root} ...", file=sys.stderr)
-    built = recipes.build(name, progress=progress)
-    return (
-        Path(built)
-        if built is not None
-        else paths.resolve(spec) or paths.dataset_path(name, version or 1)
-    )
+    print(f"laeo_data: building dataset {name!r} v{want} into {root} ...", file=sys.stderr)
+    built = recipes.build(f"{name}-v{want}", progress=progress)
+    return Path(built) if built is not None else paths.dataset_path(name, want)
 
 
 def load(
@@ -1511,12 +1528,14 @@ def load(
     min_success_examples: int | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
     quiet: bool = False,
+    version: int | None = None,
 ) -> Dataset:
     """Load a dataset by name (``"fetch_push"``, ``"fetch_push-v1"``) or path.
 
     Args:
-        name_or_path: a dataset name (latest local version under ``$LAEO_DATA_DIR``), a pinned
-            ``name-vN``, or a path to a ``.h5`` file.
+        name_or_path: a dataset name (the latest version that has a recipe, built on first
+            use; a name without a recipe: the latest local file under ``$LAEO_DATA_DIR``), a
+            pinned ``name-vN``, or a path to a ``.h5`` file.
         build: build a named dataset from its recipe when it is not on disk yet.
         lazy: how to hold images: ``"auto"`` (in RAM unless they exceed half the available
             memory), ``False``/``"eager"``, ``"mmap"`` (an uncompressed memory-mapped cache file
@@ -1527,12 +1546,15 @@ def load(
         sim_state: load qpos/qvel (skip them to save memory when no re-rendering is needed).
         min_success_examples: raise if the success-example pool is smaller than this.
         cache_dir: where ``lazy="mmap"`` puts its cache (default: next to the dataset).
-        quiet: do not print the file location to stderr.
+        quiet: do not print the file location (or the notice about older versions on disk).
+        version: pin a version (same as the name ``name-vN``), e.g. ``version=1``.
 
     Raises:
         DatasetError: unknown name, missing or bad file; the message names the file and the fix.
     """
-    path = resolve_path(name_or_path, build=build, progress=not quiet)
+    path = resolve_path(
+        name_or_path, build=build, progress=not quiet, version=version, quiet=quiet
+    )
     return load_dataset_file(
         path,
         lazy=lazy,

@@ -162,26 +162,66 @@ def parse_recipe(raw: dict[str, Any], source: str | Path = "<dict>") -> Recipe:
     return recipe
 
 
+#: Older versions of a recipe live in ``datasets/v<N>/<name>.json``; ``datasets/<name>.json`` is
+#: the latest. A version, once published, is frozen: a change that moves its data is a new one.
+def _recipe_files() -> list[Path]:
+    root = recipe_dir()
+    return sorted(root.glob("*.json")) + sorted(root.glob("v[0-9]*/*.json"))
+
+
+def _parse_file(path: Path) -> list[Recipe]:
+    """The recipe a file declares and, if it has one, its ``_small`` variant."""
+    raw = json.loads(path.read_text())
+    base = parse_recipe({k: v for k, v in raw.items() if k != "small"}, path)
+    if "small" not in raw:
+        return [base]
+    small_raw = {k: v for k, v in raw.items() if k != "small"} | raw["small"]
+    small_raw["name"] = base.name + SMALL_SUFFIX
+    if isinstance(base.render_from, str) and "render_from" not in raw["small"]:
+        source, version = paths.parse_name(base.render_from)
+        small_raw["render_from"] = source + SMALL_SUFFIX + (f"-v{version}" if version else "")
+    return [base, parse_recipe(small_raw, path)]
+
+
+def _load_versions() -> dict[str, dict[int, Recipe]]:
+    out: dict[str, dict[int, Recipe]] = {}
+    for path in _recipe_files():
+        for recipe in _parse_file(path):
+            versions = out.setdefault(recipe.name, {})
+            if recipe.version in versions:
+                raise ValueError(
+                    f"{path}: {recipe.name} version {recipe.version} is declared twice; an "
+                    "older version belongs in datasets/v<N>/, the latest in datasets/"
+                )
+            versions[recipe.version] = recipe
+    return out
+
+
 def _load_all() -> dict[str, Recipe]:
-    recipes: dict[str, Recipe] = {}
-    for path in sorted(recipe_dir().glob("*.json")):
-        raw = json.loads(path.read_text())
-        base = parse_recipe({k: v for k, v in raw.items() if k != "small"}, path)
-        recipes[base.name] = base
-        if "small" in raw:
-            small_raw = {k: v for k, v in raw.items() if k != "small"} | raw["small"]
-            small_raw["name"] = base.name + SMALL_SUFFIX
-            if base.render_from and "render_from" not in raw["small"]:
-                small_raw["render_from"] = base.render_from + SMALL_SUFFIX
-            small = parse_recipe(small_raw, path)
-            recipes[small.name] = small
-    return recipes
+    """The latest version of every recipe."""
+    return {name: versions[max(versions)] for name, versions in _load_versions().items()}
 
 
-def recipe_file(name: str) -> Path:
-    """The file that declares ``name`` (a ``_small`` variant lives in its base's file)."""
+def versions(name: str) -> list[int]:
+    """The versions of ``name`` that have a recipe, oldest first."""
+    found = _load_versions().get(name)
+    if not found:
+        get_recipe(name)  # raises the error that lists the known names
+    return sorted(found)
+
+
+def all_recipes() -> list[Recipe]:
+    """Every version of every recipe (frozen older versions included), by name then version."""
+    return [r for _, v in sorted(_load_versions().items()) for _, r in sorted(v.items())]
+
+
+def recipe_file(name: str, version: int | None = None) -> Path:
+    """The file that declares ``name`` (latest version unless ``version``); a ``_small``
+    variant lives in its base's file."""
     base = name.removesuffix(SMALL_SUFFIX)
-    return recipe_dir() / f"{base}.json"
+    if version is None or version == get_recipe(name).version:
+        return recipe_dir() / f"{base}.json"
+    return recipe_dir() / f"v{version}" / f"{base}.json"
 
 
 def write_recipe_file(path: Path, raw: dict[str, Any]) -> None:
@@ -202,14 +242,25 @@ def known_names() -> list[str]:
     return sorted(_load_all())
 
 
-def get_recipe(name: str) -> Recipe:
-    """The recipe called ``name``; unknown names raise an error that lists the known ones."""
-    recipes = _load_all()
+def get_recipe(name: str, version: int | None = None) -> Recipe:
+    """The recipe called ``name`` (``"name-vN"`` or ``version=N`` pins a version; default: the
+    latest); an unknown name raises an error that lists the known ones."""
+    if version is None:
+        name, version = paths.parse_name(name)
+    recipes = _load_versions()
     if name not in recipes:
         raise KeyError(
             f"no dataset recipe named {name!r}. Known datasets: {', '.join(sorted(recipes))}"
         )
-    return recipes[name]
+    found = recipes[name]
+    if version is None:
+        return found[max(found)]
+    if version not in found:
+        raise KeyError(
+            f"dataset {name!r} has no version {version}; its recipes: "
+            f"{', '.join(f'v{v}' for v in sorted(found))}"
+        )
+    return found[version]
 
 
 data_root = paths.data_dir

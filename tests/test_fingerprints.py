@@ -15,13 +15,16 @@ from laeo_data import collect, fingerprint, recipes
 from laeo_data.envs import fetch
 
 NAMES = recipes.known_names()
+#: Every version of every recipe: frozen older versions must keep their bytes too.
+ALL = {f"{r.name}-v{r.version}": r for r in recipes.all_recipes()}
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", sorted(ALL))
 def test_every_named_recipe_rebuilds_its_fingerprint(name):
-    recipe = recipes.get_recipe(name)
-    assert recipe.fingerprint, f"{name}: no fingerprint recorded in {recipes.recipe_file(name)}"
+    recipe = ALL[name]
+    where = recipes.recipe_file(recipe.name, recipe.version)
+    assert recipe.fingerprint, f"{name}: no fingerprint recorded in {where}"
     check = fingerprint.rebuild(recipe)
     assert list(check.episodes) == recipe.fingerprint["episodes"]
     assert check.expert_rollouts == recipe.fingerprint["expert_rollouts"]

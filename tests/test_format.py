@@ -515,6 +515,7 @@ def test_recipe_names_build_hook(tmp_path, monkeypatch):
 
     fake = types.SimpleNamespace(
         known_names=lambda: ["fetch_fake"],
+        versions=lambda n: [1] if n == "fetch_fake" else [],
         build=build,
         get_recipe=lambda n: types.SimpleNamespace(version=1),
     )
@@ -524,7 +525,7 @@ def test_recipe_names_build_hook(tmp_path, monkeypatch):
     with pytest.raises(DatasetError, match="fetch_fake"):
         laeo_data.load("unknown_thing", quiet=True)
     ds = laeo_data.load("fetch_fake", quiet=True)
-    assert built == ["fetch_fake"] and ds.train.num_episodes == 10
+    assert built == ["fetch_fake-v1"] and ds.train.num_episodes == 10
 
 
 def test_parse_name():
