@@ -1552,9 +1552,7 @@ def load(
     Raises:
         DatasetError: unknown name, missing or bad file; the message names the file and the fix.
     """
-    path = resolve_path(
-        name_or_path, build=build, progress=not quiet, version=version, quiet=quiet
-    )
+    path = resolve_path(name_or_path, build=build, progress=not quiet, version=version, quiet=quiet)
     return load_dataset_file(
         path,
         lazy=lazy,
