@@ -1,4 +1,4 @@
-"""Fetch tasks of the LAEO benchmark: ``LAEO/FetchReach*`` and ``LAEO/FetchPush*``.
+"""The Fetch envs of the LAEO benchmark: ``LAEO/FetchReach*`` and ``LAEO/FetchPush*``.
 
 Each env *composes* a gymnasium-robotics v4 Fetch env (mujoco bindings) and uses its model,
 data and action mapping, but owns reset, observation and success so that they follow the LAEO
@@ -17,63 +17,35 @@ contract (docs/environments.md):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from laeo_data.envs.base import quiet_farama_notice
+from laeo_data.envs.base import LAEOEnv, check_action
+from laeo_data.envs.fetch.experts import FetchPushExpert, FetchReachExpert
+from laeo_data.envs.fetch.tasks import (
+    ACTION_SCALE,
+    FINGER_JOINTS,
+    GRIP_SITE,
+    GRIPPER_QUAT_DELTA,
+    HIDDEN_GEOM_BODIES,
+    HIDDEN_SITES,
+    MAX_START_OFFSET,
+    OBJECT_JOINT,
+    OBJECT_MIN_DIST,
+    OBJECT_RANGE,
+    OBJECT_SITE,
+    OBSERVATION_KINDS,
+    REACH_EVAL_START_OFFSET,
+    START_MOVE_STEPS,
+    SUCCESS_RADIUS,
+    TASKS,
+    FetchTask,
+)
+from laeo_data.envs.rendering import CAMERAS, IMAGE_SIZE, OffscreenRenderer, camera_preset
 
-quiet_farama_notice()  # before gymnasium_robotics is imported
-
-from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv  # noqa: E402
-from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
-
-from laeo_data.envs.base import LAEOEnv, check_action  # noqa: E402
-from laeo_data.envs.rendering import CAMERAS, IMAGE_SIZE, OffscreenRenderer, camera_preset  # noqa: E402
-
-
-@dataclass(frozen=True)
-class FetchTask:
-    """The constants of one Fetch task."""
-
-    inner: type  # gymnasium-robotics v4 env class that provides model, data and action mapping
-    goal: tuple[float, float, float]  # fixed goal (docs/environments.md)
-    state_dim: int  # length of Fetch's ``observation`` vector
-    camera: str  # default camera preset
-    has_object: bool
-
-
-#: The one table of Fetch constants.
-TASKS: dict[str, FetchTask] = {
-    "reach": FetchTask(MujocoFetchReachEnv, (1.3, 0.3, 0.9), 10, "reach", has_object=False),
-    # z = the block's resting height on the table (gym's ``height_offset``).
-    "push": FetchTask(MujocoFetchPushEnv, (1.4, 0.9, 0.42469975), 25, "push", has_object=True),
-}
-SUCCESS_RADIUS = 0.05  # m, 3-D distance (gripper for Reach, block for Push)
-MAX_START_OFFSET = 0.1  # m, largest reset option start_offset
-START_MOVE_STEPS = 2  # env steps that carry the gripper to a start offset
-#: FetchReach's evaluation start offset (m): its reset is deterministic, so without it N
-#: evaluation episodes would be one trajectory. It moves the gripper up to 1.9 cm per axis;
-#: measured over 200 such starts, the nearest fetch_reach_medium_small state is at most 1.1 cm
-#: away and the nearest fetch_reach_biased_small state at most 2.5 cm (docs/environments.md).
-REACH_EVAL_START_OFFSET = 0.03
-OBJECT_RANGE = 0.15  # m, block xy offset ~ U(-range, range)^2 around the initial gripper xy
-OBJECT_MIN_DIST = 0.1  # m, the block never starts closer than this to the gripper (xy)
-OBSERVATION_KINDS = ("state", "image")
-#: Hidden in every image: the goal marker and the mocap body's green box and 1 m "laser" lines.
-HIDDEN_SITES = ("target0",)
-HIDDEN_GEOM_BODIES = ("robot0:mocap",)
-GRIP_SITE = "robot0:grip"
-OBJECT_SITE = "object0"
-OBJECT_JOINT = "object0:joint"
-FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
-ACTION_SCALE = 0.05  # m of mocap displacement per unit action (gym's "pos_ctrl *= 0.05")
-#: gym adds this quaternion to the gripper's orientation every step (MuJoCo renormalises
-#: mocap_quat), which holds the gripper pointing down.
-GRIPPER_QUAT_DELTA = np.array([1.0, 0.0, 1.0, 0.0])
 _EPS4 = float(np.finfo(np.float64).eps) * 4.0  # gym's threshold in rotations.mat2euler
 
 
@@ -436,131 +408,4 @@ class FetchPushEnv(_FetchEnv):
         return FetchPushExpert(self)
 
 
-# --- scripted experts ----------------------------------------------------------------------
-
-#: Push-expert constants (metres unless noted). With them the expert succeeds in 300/300 seeded
-#: episodes (seeds 0..299), always within 40 steps, and ends all 300 with the block on the goal.
-EXPERT = {
-    "gain": 20.0,  # action per metre of error: 1 / 0.05 is "close the error in one step"
-    "behind": 0.06,  # pre-push point: this far behind the block centre, away from the goal
-    "safe_height": 0.08,  # above the block's resting height while moving around it
-    "push_depth": 0.0,  # gripper height during the push, relative to the block's resting height
-    "contact": 0.045,  # gripper-to-block-centre distance while pushing (half block + finger)
-    "max_lateral": 0.02,  # gripper this far off the block->goal line while pushing: re-approach
-    "aligned_lateral": 0.01,  # lateral error accepted to start a push
-    "min_behind": 0.02,  # gripper less than this behind the block centre (beside/past it): re-approach
-    "start_behind": 0.03,  # a push starts only with the gripper at least this far behind the centre
-    "low": 0.02,  # the gripper counts as down within this above the push height
-    "safe_margin": 0.02,  # within this below the safe height the gripper may move sideways
-    "descend_xy": 0.015,  # xy error at the pre-push point below which the gripper descends
-    "done": 0.01,  # block within this of the goal: stop pushing
-    "push_speed": 0.5,  # max action while pushing: fast pushes flick the block off the line
-}
-
-
-def _toward(delta: np.ndarray, gain: float, max_speed: float) -> np.ndarray:
-    """P-control action toward ``delta`` (m), scaled (not clipped per axis) to keep direction."""
-    action = np.zeros(4, dtype=np.float32)
-    move = gain * delta
-    peak = float(np.max(np.abs(move)))
-    if peak > max_speed:
-        move *= max_speed / peak
-    action[:3] = move
-    return action
-
-
-class FetchReachExpert:
-    """Proportional reacher: ``action = clip(gain * (goal - gripper), -1, 1)``."""
-
-    def __init__(self, env: _FetchEnv, gain: float = EXPERT["gain"]) -> None:
-        self.env = env
-        self.gain = gain
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
-
-    def __call__(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
-        """The next action (float32, 4-D) from the simulator's gripper position."""
-        delta = self.env.goal - self.env.gripper_pos()
-        action = np.zeros(4, dtype=np.float32)
-        action[:3] = np.clip(self.gain * delta, -1.0, 1.0)
-        return action
-
-
-class FetchPushExpert:
-    """Scripted pusher with two phases and re-approach.
-
-    *Approach*: rise to a safe height, fly to a point ``behind`` m behind the block on the
-    goal->block line, then descend. *Push*: move (at most ``push_speed``) toward
-    ``goal - contact * direction`` at block height. The direction is recomputed every step from
-    the block's position, so a block that turns or slides sideways is steered back. If the gripper
-    gets more than ``max_lateral`` off the block->goal line, or beside or past the block, or lifts,
-    go back to *approach*. Constants: :data:`EXPERT` (``FetchPushExpert(env, gain=10)`` overrides).
-    """
-
-    def __init__(self, env: FetchPushEnv, **overrides: float) -> None:
-        unknown = set(overrides) - set(EXPERT)
-        if unknown:
-            raise ValueError(
-                f"unknown expert parameter(s) {sorted(unknown)}; valid: {sorted(EXPERT)}"
-            )
-        self.env = env
-        self.p = {**EXPERT, **overrides}
-        self.pushing = False
-
-    def reset(self) -> None:
-        """Start each episode in the approach phase."""
-        self.pushing = False
-
-    def __call__(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
-        """The next action (float32, 4-D) from the simulator's block and gripper positions."""
-        p = self.p
-        grip = self.env.gripper_pos()
-        block = self.env.object_pos()
-        goal = self.env.goal
-        z_rest = goal[2]
-        to_goal = goal[:2] - block[:2]
-        dist = float(np.linalg.norm(to_goal))
-        target = grip.copy()
-        if dist > p["done"]:
-            u = to_goal / dist
-            n = np.array([-u[1], u[0]])
-            rel = grip[:2] - block[:2]
-            along, lateral = float(rel @ u), float(rel @ n)
-            low = grip[2] < z_rest + p["push_depth"] + p["low"]
-            misaligned = abs(lateral) > p["max_lateral"] or along > -p["min_behind"]
-            if self.pushing and (misaligned or not low):
-                self.pushing = False
-            if not self.pushing:
-                behind = block[:2] - p["behind"] * u
-                if (
-                    abs(lateral) < p["aligned_lateral"]
-                    and -p["behind"] - p["start_behind"] < along < -p["start_behind"]
-                    and low
-                ):
-                    self.pushing = True
-                elif np.linalg.norm(grip[:2] - behind) > p["descend_xy"]:
-                    safe = z_rest + p["safe_height"]
-                    # Rise before moving sideways: the gripper starts (and re-approaches) at
-                    # block height, and a diagonal path sweeps blocks off the table.
-                    xy = behind if grip[2] > safe - p["safe_margin"] else grip[:2]
-                    target = np.array([*xy, safe])
-                else:
-                    target = np.array([*behind, z_rest + p["push_depth"]])
-            if self.pushing:
-                # Aim at where the gripper is when the block sits on the goal. The target lies on
-                # the block->goal line, so heading to it also steers back onto the line.
-                xy = goal[:2] - p["contact"] * u
-                target = np.array([*xy, z_rest + p["push_depth"]])
-                return _toward(target - grip, p["gain"], p["push_speed"])
-        return _toward(target - grip, p["gain"], 1.0)
-
-
-__all__ = [
-    "EXPERT",
-    "TASKS",
-    "FetchPushEnv",
-    "FetchPushExpert",
-    "FetchReachEnv",
-    "FetchReachExpert",
-]
+__all__ = ["FetchPushEnv", "FetchReachEnv"]
