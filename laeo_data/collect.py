@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from laeo_data.behaviour import BehaviourModel
 from laeo_data.dataset import Split, SuccessExamples
 
 #: Per-episode policy parameters recorded in every dataset (in this order).
@@ -99,6 +100,36 @@ class NoiseSchedule:
             )
         return magnitude * np.asarray(self.bias_direction)
 
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of the ``policy_params`` columns an episode records."""
+        return POLICY_PARAM_NAMES
+
+    def continuous_ranges(self) -> dict[int, tuple[float, float]]:
+        """``policy_params`` column -> (low, high) of every per-episode range."""
+        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
+        return {i: r for i, r in enumerate((*ranges, self.action_bias)) if r[1] > r[0]}
+
+    def episode(
+        self, rng: np.random.Generator, action_dim: int
+    ) -> tuple[np.ndarray, np.ndarray, None]:
+        """One episode's ``policy_params``, constant action offset and (no) action transform."""
+        params = self.draw(rng)
+        return params, self.bias_vector(params[3], action_dim), None
+
+
+#: What decides an episode's actions: v1 noise around the expert, or v2 emulated checkpoints.
+PolicyModel = NoiseSchedule | BehaviourModel
+
+
+def policy_model(noise: dict[str, Any], behaviour: dict[str, Any] | None = None) -> PolicyModel:
+    """The policy model a recipe declares (``behaviour`` if it has one, else ``noise``)."""
+    if behaviour:
+        if noise:
+            raise ValueError("a recipe declares either 'noise' (v1) or 'behaviour' (v2), not both")
+        return BehaviourModel.from_dict(behaviour)
+    return NoiseSchedule.from_dict(noise)
+
 
 def episode_streams(seed: int, episode: int) -> tuple[int, np.random.Generator]:
     """The reset seed and the policy RNG of one episode of a recipe seeded ``seed``."""
@@ -114,13 +145,15 @@ def rollout(
     rng: np.random.Generator,
     *,
     bias: np.ndarray | None = None,
+    transform: Any = None,
     stop_after_success: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Run one episode of the env's scripted expert with the given noise parameters.
 
     Returns per-episode arrays: ``observations`` (state vectors, T+1), ``actions`` (T),
     ``success`` (T+1), ``qpos``/``qvel`` (T+1). ``stop_after_success=k`` ends the episode k steps
-    after the first success (used for success-example rollouts only).
+    after the first success (used for success-example rollouts only). ``transform(action, t)``
+    (a v2 checkpoint's systematic errors) maps the expert's action before noise is added.
     """
     from laeo_data.envs import scripted_expert
 
@@ -155,6 +188,8 @@ def rollout(
     first_success = 0 if success[-1] else None
     while True:
         action = np.asarray(expert(obs, info), dtype=np.float64)
+        if transform is not None:
+            action = transform(action, len(actions))
         # Draw every random number every step, whatever the parameters, so episodes with
         # different noise levels consume their streams identically.
         gauss = rng.standard_normal(action.shape)
@@ -213,7 +248,7 @@ class ShardJob:
     env_kwargs: dict[str, Any]
     seed: int
     span: tuple[int, int]  # [start, stop): episode indices ("collect") or frame rows ("render")
-    noise: NoiseSchedule | None = None
+    noise: PolicyModel | None = None
     # For "render": stored simulator states of the shard's observations.
     qpos: np.ndarray | None = None
     qvel: np.ndarray | None = None
@@ -317,7 +352,7 @@ def collect_episodes(
     env: Any,
     seed: int,
     indices: Iterable[int],
-    noise: NoiseSchedule,
+    noise: PolicyModel,
     *,
     stop_after_success: int | None = None,
 ) -> list[dict[str, np.ndarray]]:
@@ -329,10 +364,17 @@ def collect_episodes(
     episodes = []
     for index in indices:
         reset_seed, rng = episode_streams(seed, index)
-        params = noise.draw(rng)
-        bias = noise.bias_vector(params[3], env.action_space.shape[0])
+        params, bias, transform = noise.episode(rng, env.action_space.shape[0])
         episodes.append(
-            rollout(env, reset_seed, params, rng, bias=bias, stop_after_success=stop_after_success)
+            rollout(
+                env,
+                reset_seed,
+                params,
+                rng,
+                bias=bias,
+                transform=transform,
+                stop_after_success=stop_after_success,
+            )
         )
     return episodes
 
@@ -569,7 +611,10 @@ def concat_shards(shards: Iterable[dict[str, np.ndarray]]) -> dict[str, np.ndarr
 
 
 def split_train_val(
-    flat: dict[str, np.ndarray], val_every: int, images: np.ndarray | None = None
+    flat: dict[str, np.ndarray],
+    val_every: int,
+    images: np.ndarray | None = None,
+    param_names: Sequence[str] = POLICY_PARAM_NAMES,
 ) -> tuple[Split, Split]:
     """Every ``val_every``-th episode (index ``val_every-1, 2*val_every-1, ...``) goes to val.
 
@@ -595,7 +640,7 @@ def split_train_val(
             qvel=flat["qvel"][obs_rows],
             reset_seeds=flat["reset_seeds"][mask_episode],
             policy_params=flat["policy_params"][mask_episode],
-            policy_param_names=POLICY_PARAM_NAMES,
+            policy_param_names=tuple(param_names),
         )
 
     return make(~is_val), make(is_val)

@@ -150,15 +150,15 @@ def choose_episodes(recipe: Recipe) -> tuple[int, ...]:
     stream = _stream_recipe(recipe)
     return _choose(
         stream.seed,
-        json.dumps(stream.noise, sort_keys=True),
+        json.dumps([stream.noise, stream.behaviour], sort_keys=True),
         min(stream.episodes, SCAN_EPISODES),
     )
 
 
 @lru_cache(maxsize=256)
-def _choose(seed: int, noise_json: str, scan: int) -> tuple[int, ...]:
-    noise = collect.NoiseSchedule.from_dict(json.loads(noise_json))
-    params = np.stack([noise.draw(collect.episode_streams(seed, i)[1]) for i in range(scan)])
+def _choose(seed: int, model_json: str, scan: int) -> tuple[int, ...]:
+    model = collect.policy_model(*json.loads(model_json))
+    params = np.stack([model.draw(collect.episode_streams(seed, i)[1]) for i in range(scan)])
     return select_from_params(params)
 
 
@@ -228,7 +228,15 @@ def rebuild(recipe: Recipe) -> FingerprintCheck:
     stream = _stream_recipe(recipe)
     settle = stream.success_examples.settle_steps if n_expert else None
     key = json.dumps(
-        [stream.env_id, stream.env_kwargs, stream.seed, stream.noise, indices, n_expert, settle],
+        [
+            stream.env_id,
+            stream.env_kwargs,
+            stream.seed,
+            [stream.noise, stream.behaviour],
+            indices,
+            n_expert,
+            settle,
+        ],
         sort_keys=True,
     )
     return _check(recipe, indices, n_expert, _rebuild_digest(key))
@@ -242,7 +250,7 @@ def _rebuild_digest(key: str) -> str:
     env_id, env_kwargs, seed, noise, indices, n_expert, settle = json.loads(key)
     env = collect._make_env(env_id, env_kwargs)
     try:
-        schedule = collect.NoiseSchedule.from_dict(noise)
+        schedule = collect.policy_model(*noise)
         episodes = collect.collect_episodes(env, seed, indices, schedule)
         expert = collect.collect_episodes(
             env,

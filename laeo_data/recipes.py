@@ -84,6 +84,7 @@ class Recipe:
     seed: int = 0
     val_every: int = 10
     noise: dict[str, list[float]] = field(default_factory=dict)
+    behaviour: dict[str, Any] = field(default_factory=dict)  # v2: emulated checkpoints
     success_examples: SuccessExampleSpec = field(default_factory=SuccessExampleSpec)
     success_band: tuple[float, float] | None = None
     render_from: str | dict[str, Any] | None = (
@@ -158,7 +159,10 @@ def parse_recipe(raw: dict[str, Any], source: str | Path = "<dict>") -> Recipe:
         raise ValueError(f"{source}: kind must be 'collect' or 'render', got {recipe.kind!r}")
     if recipe.kind == "render" and not recipe.render_from:
         raise ValueError(f"{source}: a 'render' recipe needs 'render_from'")
-    collect.NoiseSchedule.from_dict(recipe.noise)  # validate early
+    try:  # validate early
+        collect.policy_model(recipe.noise, recipe.behaviour)
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from None
     return recipe
 
 
@@ -417,18 +421,24 @@ def _episode_success_rate(*splits: Split) -> float:
 
 
 def _collect_jobs(recipe: Recipe, episodes: int, seed: int) -> list[collect.ShardJob]:
-    noise = collect.NoiseSchedule.from_dict(recipe.noise)
+    noise = policy_model(recipe)
     return [
         collect.ShardJob("collect", recipe.env_id, recipe.env_kwargs, seed, rng_range, noise)
         for rng_range in collect.shard_ranges(episodes, recipe.shard_episodes)
     ]
 
 
+def policy_model(recipe: Recipe) -> collect.PolicyModel:
+    """What decides a recipe's actions: v1 noise around the expert or v2 checkpoints."""
+    return collect.policy_model(recipe.noise, recipe.behaviour)
+
+
 def _build_collect(recipe: Recipe, runner: _Runner):
     jobs = _collect_jobs(recipe, recipe.episodes, recipe.seed)
     shards = runner.run(jobs, "episodes", f"{recipe.name}: episodes")
     flat = collect.concat_shards(shards)
-    train, val = collect.split_train_val(flat, recipe.val_every)
+    names = policy_model(recipe).param_names
+    train, val = collect.split_train_val(flat, recipe.val_every, param_names=names)
     spec = recipe.success_examples
     expert_flat = None
     rng = np.random.default_rng(np.random.SeedSequence([recipe.seed, 0x5EED]))
@@ -453,7 +463,7 @@ def _build_collect(recipe: Recipe, runner: _Runner):
 
 def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
     # A separate seed stream, so examples never coincide with dataset episodes.
-    expert_recipe = replace(recipe, noise={}, seed=recipe.seed + EXPERT_SEED_OFFSET)
+    expert_recipe = replace(recipe, noise={}, behaviour={}, seed=recipe.seed + EXPERT_SEED_OFFSET)
     jobs = [
         replace(job, stop_after_success=spec.settle_steps)
         for job in _collect_jobs(expert_recipe, spec.pool, expert_recipe.seed)
