@@ -15,8 +15,14 @@ from laeo_data.envs import scripted_expert
 from laeo_data.envs.sawyer import (
     MULTITASK_TASKS,
     X_SPLITS,
+    DrawerExpert,
+    DrawerTask,
     SawyerDrawerMultitaskEnv,
     SawyerDrawerRandomXEnv,
+    SuccessOn,
+    XChoices,
+    XRange,
+    parse_x_positions,
 )
 
 WINDOW = "LAEO/SawyerWindowOpen-v0"
@@ -305,6 +311,37 @@ def test_expert_holds_intermediate_targets(task: str) -> None:
     for _ in range(150):
         obs, _, _, _, info = env.step(expert(obs, info))
     assert info["is_success"]
+
+
+# --------------------------------------------------------------------------------------------
+# Typed task fields
+# --------------------------------------------------------------------------------------------
+
+
+def test_x_positions_parse_to_typed_distributions() -> None:
+    assert parse_x_positions("train") == XChoices(X_SPLITS["train"])
+    assert parse_x_positions([0.25, -0.35]) == XChoices((0.25, -0.35))
+    assert parse_x_positions({"low": -0.2, "high": 0.1}) == XRange(-0.2, 0.1)
+    rng = np.random.default_rng(0)
+    assert all(-0.2 <= XRange(-0.2, 0.1).sample(rng) <= 0.1 for _ in range(50))
+    assert {XChoices((0.25, -0.35)).sample(rng) for _ in range(50)} == {0.25, -0.35}
+
+
+def test_task_fields_pick_the_expert_and_the_measured_point() -> None:
+    experts = {name: t.expert for name, t in MULTITASK_TASKS.items()}
+    assert experts["open"] is DrawerExpert.PULL
+    assert {experts["close"], experts["half_closed"]} == {DrawerExpert.PUSH}
+    reach = [n for n, t in MULTITASK_TASKS.items() if t.success_on is SuccessOn.TCP]
+    assert reach == ["reach_near", "reach_medium", "reach_far"]
+    assert all(MULTITASK_TASKS[n].expert is DrawerExpert.REACH for n in reach)
+    assert gym.make(CLOSE).unwrapped.task.expert is DrawerExpert.METAWORLD_CLOSE
+
+
+def test_a_task_whose_expert_cannot_reach_its_target_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"SuccessOn.TCP tasks need DrawerExpert.REACH"):
+        DrawerTask("bad", (0.0, 0.0), SuccessOn.TCP, (0.0, 0.5, 0.3), 0.05, DrawerExpert.PUSH)
+    with pytest.raises(ValueError, match="drawer expert"):
+        DrawerTask("bad", (0.0, 0.0), SuccessOn.DRAWER, (0.0, 0.6, 0.09), 0.02, DrawerExpert.REACH)
 
 
 # --------------------------------------------------------------------------------------------
