@@ -6,7 +6,8 @@ choose_gl_backend()  # before anything imports mujoco
 
 from laeo_data.dataset import Dataset, DatasetError, Split, SuccessExamples  # noqa: E402
 from laeo_data.envs import ENV_IDS, register_envs, scripted_expert  # noqa: E402
-from laeo_data.format import load, verify, write_dataset  # noqa: E402
+from laeo_data.format import write_dataset  # noqa: E402
+from laeo_data.hub import load, verify  # noqa: E402
 from laeo_data.reference import ReferenceScores, normalized_score, reference_scores  # noqa: E402
 
 register_envs()

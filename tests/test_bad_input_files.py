@@ -494,7 +494,7 @@ def test_unwritable_cache_still_falls_back(tmp_path, monkeypatch, capsys):
     def refuse(*_a, **_k):
         raise PermissionError(errno.EACCES, "Permission denied", "cache")
 
-    monkeypatch.setattr(fmt, "_mmap_cache", refuse)
+    monkeypatch.setattr(fmt.reader, "_mmap_cache", refuse)
     ds = laeo_data.load(path, lazy="mmap", quiet=True)
     assert isinstance(ds.train.images, fmt.LazyArray)
     assert "cannot write the image cache" in capsys.readouterr().err

@@ -17,7 +17,7 @@ import pytest
 
 import laeo_data
 from laeo_data import format as fmt
-from laeo_data import paths
+from laeo_data import hub, paths
 from laeo_data.dataset import (
     DatasetError,
     Split,
@@ -25,6 +25,7 @@ from laeo_data.dataset import (
     concat_episodes,
     merge_splits,
 )
+from laeo_data.format import reader
 
 
 def make_episodes(
@@ -519,13 +520,50 @@ def test_recipe_names_build_hook(tmp_path, monkeypatch):
         build=build,
         get_recipe=lambda n: types.SimpleNamespace(version=1),
     )
-    monkeypatch.setattr(fmt, "_recipes_module", lambda: fake)
+    monkeypatch.setattr(hub, "recipes", fake)
     with pytest.raises(DatasetError, match="laeo-data build fetch_fake"):
         laeo_data.load("fetch_fake", build=False, quiet=True)
     with pytest.raises(DatasetError, match="fetch_fake"):
         laeo_data.load("unknown_thing", quiet=True)
     ds = laeo_data.load("fetch_fake", quiet=True)
     assert built == ["fetch_fake-v1"] and ds.train.num_episodes == 10
+
+
+def test_a_name_means_its_latest_recipe_version(tmp_path, monkeypatch, capsys):
+    """load(name) builds the latest recipe version, says which older ones are on disk;
+    load(name, version=N) and ``name-vN`` pin one; a version with neither recipe nor file fails."""
+    monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
+    import types
+
+    built = []
+
+    def build(name, progress=True):
+        built.append(name)
+        return write(paths.dataset_path(*paths.parse_name(name)))[0]
+
+    fake = types.SimpleNamespace(
+        known_names=lambda: ["versioned"],
+        versions=lambda n: [1, 2] if n == "versioned" else [],
+        build=build,
+    )
+    monkeypatch.setattr(hub, "recipes", fake)
+    write(paths.dataset_path("versioned", 1))
+    capsys.readouterr()
+    ds = laeo_data.load("versioned")
+    assert built == ["versioned-v2"] and ds.metadata["dataset_version"] == 2
+    err = capsys.readouterr().err
+    assert "'versioned' v2 is the latest; v1 also on disk" in err
+    assert "load('versioned', version=1)" in err
+    assert laeo_data.load("versioned", version=1, quiet=True).metadata["dataset_version"] == 1
+    assert laeo_data.load("versioned-v1", quiet=True).metadata["dataset_version"] == 1
+    laeo_data.load("versioned", quiet=True)
+    assert capsys.readouterr().err == ""  # quiet: no notice, no location
+    assert built == ["versioned-v2"]  # built once
+    with pytest.raises(DatasetError, match="pins version 1 but version=2"):
+        laeo_data.load("versioned-v1", version=2, quiet=True)
+    with pytest.raises(DatasetError, match=r"version 7 is not in .* and has no recipe"):
+        laeo_data.load("versioned", version=7, quiet=True)
+    assert hub.resolve_path("versioned", version=2) == paths.dataset_path("versioned", 2)
 
 
 def test_parse_name():
@@ -584,7 +622,7 @@ def test_lazy_matches_eager(tmp_path, mode):
 def test_lazy_auto_picks_by_ram(tmp_path, monkeypatch):
     path, *_ = write(tmp_path / "img-v1.h5", image=(6, 5, 3))
     assert laeo_data.load(path, quiet=True).metadata["lazy_mode"] == "eager"
-    monkeypatch.setattr(fmt, "_available_ram", lambda: 100)
+    monkeypatch.setattr(reader, "_available_ram", lambda: 100)
     ds = laeo_data.load(path, quiet=True, cache_dir=tmp_path / "cache")
     assert ds.metadata["lazy_mode"] in ("mmap", "chunked")
     state_path, *_ = write(tmp_path / "state-v1.h5")
