@@ -9,10 +9,10 @@ from laeo_data.envs import ENV_IDS, register_envs, scripted_expert  # noqa: E402
 from laeo_data.format import write_dataset  # noqa: E402
 from laeo_data.hub import load, verify  # noqa: E402
 from laeo_data.reference import ReferenceScores, normalized_score, reference_scores  # noqa: E402
+from laeo_data.versions import __version__  # noqa: E402
 
 register_envs()
 
-__version__ = "0.1.0"
 
 __all__ = [
     "ENV_IDS",

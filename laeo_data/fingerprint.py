@@ -19,9 +19,7 @@ for a new recipe or a deliberate recalibration that comes with a version bump.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import importlib.metadata
 import json
 import sys
 from collections.abc import Iterable, Sequence
@@ -32,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from laeo_data import collect
+from laeo_data.versions import package_versions
 
 if TYPE_CHECKING:
     from laeo_data.recipes import Recipe
@@ -278,11 +277,7 @@ def _check(recipe: Recipe, indices: tuple[int, ...], n_expert: int, actual: str)
 
 def installed_versions() -> dict[str, str]:
     """Installed versions of the packages in :data:`FROZEN_VERSIONS`."""
-    out = {}
-    for dist in FROZEN_VERSIONS:
-        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
-            out[dist] = importlib.metadata.version(dist)
-    return out
+    return package_versions(FROZEN_VERSIONS)
 
 
 def version_differences() -> str:

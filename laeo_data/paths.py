@@ -6,17 +6,18 @@ Data root: ``$LAEO_DATA_DIR``, default ``~/.laeo/datasets``. Each dataset versio
 an ``.h5`` suffix, or exists) is used as it is.
 
 Temporary files of writers in progress are named ``.<final name>.<pid>.<random>.tmp`` (hidden,
-no ``.h5`` suffix), so name resolution can never pick up a half-written file.
+no ``.h5`` suffix; :mod:`laeo_data.fileio`), so name resolution can never pick up a half-written
+file.
 """
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import os
 import re
-from collections.abc import Iterator
 from pathlib import Path
+
+# Temp names, locks and fsync live in fileio; kept importable from here (``paths.file_lock``).
+from laeo_data.fileio import clean_stale_temps, file_lock, fsync_dir, temp_path_for
 
 DATA_DIR_ENV = "LAEO_DATA_DIR"
 DEFAULT_DATA_DIR = "~/.laeo/datasets"
@@ -99,62 +100,19 @@ def resolve(spec: str, root: str | os.PathLike[str] | None = None) -> Path | Non
     return versions.get(version)
 
 
-def temp_path_for(path: Path) -> Path:
-    """A unique temporary name in the same directory as ``path`` (same filesystem: atomic rename)."""
-    return path.parent / f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp"
-
-
-def clean_stale_temps(directory: Path) -> list[Path]:
-    """Remove temp files left by writers that were killed (their process no longer exists)."""
-    removed = []
-    if not directory.is_dir():
-        return removed
-    for entry in directory.glob(".*.tmp"):
-        parts = entry.name.rsplit(".", 3)  # ['.name.h5', pid, random, 'tmp']
-        if len(parts) != 4 or not parts[1].isdigit():
-            continue
-        pid = int(parts[1])
-        if pid == os.getpid() or _pid_alive(pid):
-            continue
-        with contextlib.suppress(OSError):
-            entry.unlink()
-            removed.append(entry)
-    return removed
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-@contextlib.contextmanager
-def file_lock(path: Path) -> Iterator[None]:
-    """Exclusive advisory lock on ``<path>.lock`` (fcntl), held for the ``with`` block.
-
-    Serialises the final rename of concurrent writers of one file (and creation of caches), so
-    two processes never interleave; each still writes its own temp file, so neither can corrupt
-    the other.
-    """
-    lock_path = path.parent / f".{path.name}.lock"
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock_path, "a+") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
-def fsync_dir(directory: Path) -> None:
-    """fsync a directory so a rename inside it survives a crash."""
-    with contextlib.suppress(OSError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+__all__ = [
+    "DATA_DIR_ENV",
+    "DEFAULT_DATA_DIR",
+    "SUFFIX",
+    "clean_stale_temps",
+    "data_dir",
+    "dataset_path",
+    "file_lock",
+    "file_name",
+    "fsync_dir",
+    "local_datasets",
+    "looks_like_path",
+    "parse_name",
+    "resolve",
+    "temp_path_for",
+]

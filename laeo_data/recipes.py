@@ -10,12 +10,9 @@ variant (``<name>_small``) used by the tests and the quickstart. Two kinds exist
 
 from __future__ import annotations
 
-import contextlib
-import importlib.metadata
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -24,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from laeo_data import collect, paths
+from laeo_data import collect, fileio, paths
 from laeo_data.dataset import Split, SuccessExamples
+from laeo_data.versions import __version__, package_versions
 
 SMALL_SUFFIX = "_small"
 #: Success-example rollouts use the recipe seed plus this, so they never coincide with episodes.
@@ -231,14 +229,7 @@ def recipe_file(name: str, version: int | None = None) -> Path:
 def write_recipe_file(path: Path, raw: dict[str, Any]) -> None:
     """Write a recipe file atomically, in the files' own layout (2-space JSON, final newline)."""
     parse_recipe({k: v for k, v in raw.items() if k != "small"}, path)  # never write a bad one
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(json.dumps(raw, indent=2, ensure_ascii=False) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    fileio.atomic_write(path, json.dumps(raw, indent=2, ensure_ascii=False) + "\n", mkdir=False)
 
 
 def known_names() -> list[str]:
@@ -537,15 +528,6 @@ def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.nd
     return np.concatenate([s["images"] for s in shards])
 
 
-def package_versions() -> dict[str, str]:
-    """Versions of the packages that determine the data."""
-    out = {}
-    for dist in ("laeo", "numpy", "mujoco", "gymnasium", "gymnasium-robotics", "metaworld", "h5py"):
-        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
-            out[dist] = importlib.metadata.version(dist)
-    return out
-
-
 def gl_versions() -> dict[str, str]:
     """The OpenGL driver that renders image sets (e.g. Mesa's version), for their metadata.
 
@@ -581,8 +563,6 @@ _MEASUREMENT_FIELDS = (
 
 def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:
     """What finished shards depend on: the recipe, a render's source recipe, the package."""
-    from laeo_data import __version__
-
     def fields(r: Recipe) -> dict[str, Any]:
         return {
             f: getattr(r, f) for f in Recipe.__dataclass_fields__ if f not in _MEASUREMENT_FIELDS

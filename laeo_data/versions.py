@@ -6,6 +6,9 @@ import contextlib
 import importlib.metadata
 from collections.abc import Iterable
 
+#: The version of laeo_data (``laeo_data.__version__``); finished build shards record it.
+__version__ = "0.1.0"
+
 #: The distributions whose versions a dataset records (``package_versions`` in its metadata).
 DATA_PACKAGES: tuple[str, ...] = (
     "laeo",
