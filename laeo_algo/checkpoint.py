@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ import jax
 import numpy as np
 
 from laeo_algo.errors import CheckpointError
+from laeo_data import fileio
 
 FORMAT = "laeo_algo.checkpoint"
 #: 2: the observation standardisation (``meta["obs_norm"]``) is part of the agent. A version-1
@@ -48,20 +48,8 @@ def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, An
 
 
 def write_atomic(target: Path, blob: bytes) -> Path:
-    """Write ``blob`` to ``target`` all or nothing: temp file in the same dir, fsync, rename."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=target.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target
+    """Write ``blob`` to ``target`` all or nothing (laeo_data.fileio: temp file, fsync, rename)."""
+    return fileio.atomic_write(target, blob)
 
 
 def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, Any]]:
