@@ -8,7 +8,9 @@ Design choices, each measured on the 2-core CPU build machine with Mesa EGL (see
 docs/environments.md, "Fetch environments"):
 
 * Multisampling is disabled (``model.vis.quality.offsamples = 0`` before the GL context exists):
-  at 64x64 anti-aliasing only blurs edges, and it made each frame 1.7-2.2x slower.
+  at 64x64 anti-aliasing only blurs edges, and it made each frame 1.7-2.2x slower. The Sawyer
+  envs keep it (``multisample=True``): their 256x256 ``render()`` frames are for viewing only
+  (the Sawyer data is state-only).
 * Hidden markers (the goal site, the mocap body's green box and "laser" lines) are moved to a
   geom/site *group* that the renderer's :class:`mujoco.MjvOption` switches off. MuJoCo uses the
   group for visualisation (and for inertia inference at compile time only), never for runtime

@@ -23,8 +23,6 @@ renders differently. The drawer's X position is a model parameter (a body positi
 
 from __future__ import annotations
 
-import os
-import weakref
 from typing import Any, ClassVar
 
 import mujoco
@@ -34,8 +32,8 @@ from metaworld.envs.sawyer_drawer_close_v3 import SawyerDrawerCloseEnvV3
 from metaworld.envs.sawyer_window_open_v3 import SawyerWindowOpenEnvV3
 from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
-from laeo_data._gl import gl_help
 from laeo_data.envs.base import LAEOEnv, ScriptedExpert, check_action
+from laeo_data.envs.rendering import OffscreenRenderer
 from laeo_data.envs.sawyer.experts import drawer_expert, window_open_expert
 from laeo_data.envs.sawyer.tasks import (
     COORD_HIGH,
@@ -112,7 +110,7 @@ class _SawyerEnv(LAEOEnv):
         self.model: mujoco.MjModel = mw.model
         self.data: mujoco.MjData = mw.data
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: OffscreenRenderer | None = None
 
     # -- hooks for subclasses ----------------------------------------------------------------
 
@@ -170,23 +168,27 @@ class _SawyerEnv(LAEOEnv):
         """An RGB frame from the metaworld ``corner`` camera when ``render_mode='rgb_array'``."""
         if self.render_mode != "rgb_array":
             return None
+        return self.renderer.render(self.data)
+
+    @property
+    def renderer(self) -> OffscreenRenderer:
+        """This env's offscreen renderer (created on first use; the GL context on first frame).
+
+        The shared :class:`~laeo_data.envs.rendering.OffscreenRenderer` at 256x256 with MuJoCo's
+        anti-aliasing kept: these frames are for people to look at (the Sawyer data is
+        state-only), and keeping it leaves them as they always were.
+        """
         if self._renderer is None:
-            try:
-                self._renderer = mujoco.Renderer(self.model, RENDER_SIZE[1], RENDER_SIZE[0])
-            except Exception as exc:  # no usable GL backend: one error that names the fix
-                raise gl_help(os.environ.get("MUJOCO_GL"), exc) from exc
-            # Free the GL context before interpreter teardown unloads EGL (else a noisy
-            # EGLError at exit when the user never calls close()).
-            self._renderer_finalizer = weakref.finalize(self, self._renderer.close)
-            self._camera = mujoco.MjvCamera()
-            RENDER_CAMERA.apply(self._camera)
-        self._renderer.update_scene(self.data, camera=self._camera)
-        return self._renderer.render()
+            width, height = RENDER_SIZE
+            self._renderer = OffscreenRenderer(
+                self.model, width, height, camera=RENDER_CAMERA, multisample=True
+            )
+        return self._renderer
 
     def close(self) -> None:
         """Free the renderer (if any) and the wrapped metaworld env."""
         if self._renderer is not None:
-            self._renderer_finalizer()  # closes the renderer exactly once
+            self._renderer.close()
             self._renderer = None
         self._mw.close()
         super().close()
