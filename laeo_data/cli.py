@@ -23,9 +23,7 @@ def _recipe_episodes(recipes: Any, recipe: Any) -> int | None:
     if recipe.episodes:
         return int(recipe.episodes)
     if recipe.kind == "render" and recipe.render_from:
-        src = recipe.render_from
-        source = recipes.parse_recipe(src) if isinstance(src, dict) else recipes.get_recipe(src)
-        return int(source.episodes) or None
+        return int(recipes.render_source(recipe).episodes) or None
     return None
 
 
@@ -72,9 +70,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    import laeo_data
+    from laeo_data import hub
 
-    dataset = laeo_data.load(args.name, build=False)
+    dataset = hub.load(args.name, build=False)
     print(dataset.summary() if hasattr(dataset, "summary") else dataset)
     _print_reference_scores(args.name)
     if args.json:
@@ -105,22 +103,21 @@ def _print_reference_scores(name: str) -> None:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    import laeo_data
+    from laeo_data import hub
 
     for name in args.names:
-        report = laeo_data.verify(name)
+        report = hub.verify(name)
         print(f"{name}: OK {report if report is not None else ''}")
     return 0
 
 
 def _cmd_export_minari(args: argparse.Namespace) -> int:
-    import laeo_data
-    from laeo_data import minari_io
+    from laeo_data import hub, minari_io
 
     minari_io.require_minari()  # before loading anything
     if args.dataset_id is not None:
         minari_io.check_dataset_id(args.dataset_id)
-    dataset = laeo_data.load(args.name, build=False)
+    dataset = hub.load(args.name, build=False)
     dataset_id = args.dataset_id or minari_io.minari_dataset_id(dataset.name or args.name)
     minari_io.export_minari(dataset, dataset_id)
     print(f"exported {args.name} as Minari dataset {dataset_id}")

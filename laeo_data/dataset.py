@@ -258,7 +258,9 @@ class Dataset:
         """Rebuild the exact environment the data came from (stored id + kwargs)."""
         import gymnasium as gym
 
-        import laeo_data  # noqa: F401  registers the LAEO ids
+        from laeo_data.envs import register_envs
+
+        register_envs()  # the LAEO ids (idempotent)
 
         if self.env_id is None:
             raise DatasetError(
