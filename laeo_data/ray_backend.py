@@ -9,11 +9,12 @@ whose worker dies is retried by Ray; shards already saved are never recomputed o
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from laeo_data.collect import ShardJob, run_job_cached
+from laeo_data.shards import Job, Result, run_job_cached
 
 #: Times Ray re-runs a task whose worker process died or which raised.
 MAX_RETRIES = 3
@@ -30,7 +31,7 @@ def _require_ray() -> Any:
 
 
 def execute(
-    jobs: Sequence[ShardJob],
+    jobs: Sequence[Job],
     indices: Sequence[int],
     *,
     address: str | None = None,
@@ -62,3 +63,18 @@ def execute(
     finally:
         if started_here:
             ray.shutdown()
+
+
+@dataclass(frozen=True)
+class RayExecutor:
+    """:func:`laeo_data.shards.run_shards`'s executor for Ray: one task per shard.
+
+    ``address``: a Ray cluster (``"ray://host:10001"``, ``"auto"``); ``None``: a running local
+    instance, or one started with ``cpus`` CPUs.
+    """
+
+    address: str | None = None
+    cpus: int | None = None
+
+    def execute(self, jobs: Sequence[Job], todo: list[int]) -> Iterator[tuple[int, Result]]:
+        yield from execute([jobs[i] for i in todo], todo, address=self.address, cpus=self.cpus)

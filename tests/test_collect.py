@@ -7,6 +7,7 @@ import pytest
 
 import laeo_data  # noqa: F401  registers the envs
 from laeo_data import collect
+from laeo_data import shards as shard_module
 
 NOISE = collect.NoiseSchedule.from_dict(
     {
@@ -69,7 +70,7 @@ def test_interrupted_build_resumes_from_finished_shards(tmp_path, monkeypatch):
             raise KeyboardInterrupt  # the user pressed Ctrl-C during the last shard
         return real(job)
 
-    monkeypatch.setattr(collect, "run_job", flaky)
+    monkeypatch.setattr(shard_module, "run_job", flaky)
     with pytest.raises(KeyboardInterrupt):
         collect.run_shards(jobs, tmp_path, workers=1, progress=False)
     assert sorted(p.name for p in tmp_path.glob("*.npz")) == [
@@ -80,7 +81,7 @@ def test_interrupted_build_resumes_from_finished_shards(tmp_path, monkeypatch):
     calls.clear()
     resumed = collect.concat_shards(collect.run_shards(jobs, tmp_path, workers=1, progress=False))
     assert calls == [(4, 6)]  # finished shards were not recomputed
-    monkeypatch.setattr(collect, "run_job", real)
+    monkeypatch.setattr(shard_module, "run_job", real)
     fresh = collect.concat_shards(
         collect.run_shards(jobs, tmp_path / "fresh", workers=1, progress=False)
     )
@@ -163,7 +164,7 @@ def test_a_process_reuses_its_env_across_shards_and_the_data_do_not_change(tmp_p
         made.append(env_id)
         return real(env_id, env_kwargs)
 
-    monkeypatch.setattr(collect, "_make_env", counting)
+    monkeypatch.setattr(shard_module, "_make_env", counting)
     shards = collect.run_shards(jobs, tmp_path, workers=1, progress=False)
     assert made == ["LAEO/FetchReach-v0"]  # one env for the three shards
     assert collect._STATE.envs is None  # ... closed when the run ends
@@ -180,7 +181,7 @@ def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatc
         pools.append(workers)
         return real(workers)
 
-    monkeypatch.setattr(collect, "_new_pool", counting)
+    monkeypatch.setattr(shard_module, "_new_pool", counting)
     serial = collect.concat_shards(
         collect.run_shards(_jobs(4, 2), tmp_path / "serial", workers=1, progress=False)
     )

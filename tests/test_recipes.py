@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import laeo_data
-from laeo_data import collect, recipes
+from laeo_data import collect, recipes, shards
 from laeo_data.envs.sawyer import MULTITASK_TASKS
 from laeo_data.format import content_hash
 
@@ -126,7 +126,7 @@ def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch):
             raise KeyboardInterrupt  # Ctrl-C during the second shard of the first build
         return real(job)
 
-    monkeypatch.setattr(collect, "run_job", interrupted)
+    monkeypatch.setattr(shards, "run_job", interrupted)
     monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
     with pytest.raises(KeyboardInterrupt):
         recipes.build(recipe, root=tmp_path, progress=False, workers=1)
