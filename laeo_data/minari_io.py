@@ -421,7 +421,7 @@ def import_minari(
     meta[PROVENANCE_KEY] = {"minari_dataset_id": mds.spec.dataset_id}
     meta.update(metadata or {})
     if path is not None:
-        from laeo_data import format as fmt  # h5py stays inside format.py
+        from laeo_data import format as fmt  # h5py stays inside laeo_data.format
 
         # val=None writes the empty val split exactly as the original writer did.
         written = fmt.write_dataset(
