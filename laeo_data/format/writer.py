@@ -39,6 +39,7 @@ from laeo_data.format.schema import (
     SPLITS,
     SUCCESS_GROUP,
 )
+from laeo_data.format.stats import WriteStats
 from laeo_data.versions import package_versions
 
 _STATE_CHUNK_BYTES = 1 << 20  # ~1 MiB chunks for the state arrays
@@ -134,11 +135,10 @@ class DatasetWriter:
                 "$LAEO_DATA_DIR)",
             ) from None
         self._hashers: dict[str, Any] = {}
-        self._rows = {s: {"obs": 0, "act": 0, "episode": 0} for s in SPLITS}
+        self._stats = WriteStats()
+        self._rows = self._stats.rows
         self._fields: dict[str, set[str]] = {s: set() for s in SPLITS}
         self._appended = dict.fromkeys(SPLITS, False)
-        self._episode_success = {s: [0, 0] for s in SPLITS}  # successful, total
-        self._step_success = {s: [0, 0] for s in SPLITS}
         self._param_names: dict[str, tuple[str, ...]] = {}
         self._examples_written = False
 
@@ -263,14 +263,7 @@ class DatasetWriter:
                     )
             else:
                 self._append_rows(g + fld.name, np.asarray(value, dtype=fld.dtype))
-        rows["obs"] += s.num_observations
-        rows["act"] += s.num_transitions
-        rows["episode"] += s.num_episodes
-        ep = s.episode_success()
-        self._episode_success[split][0] += int(ep.sum())
-        self._episode_success[split][1] += len(ep)
-        self._step_success[split][0] += int(np.count_nonzero(s.success))
-        self._step_success[split][1] += len(s.success)
+        self._stats.add(split, s)
 
     def set_success_examples(
         self, examples: SuccessExamples, *, judged_by: str | None = None
@@ -380,23 +373,11 @@ class DatasetWriter:
         meta.setdefault("env_kwargs", None)
         meta.setdefault("recipe", None)
 
-        def rate(pair: list[int]) -> float | None:
-            return pair[0] / pair[1] if pair[1] else None
-
-        ep_all = [sum(self._episode_success[s][i] for s in SPLITS) for i in range(2)]
-        measured = {s: rate(self._episode_success[s]) for s in SPLITS} | {"all": rate(ep_all)}
-        meta.setdefault("success_rate", measured["all"])
-        meta["measured_success_rate"] = {
-            "episodes": measured,
-            "steps": {s: rate(self._step_success[s]) for s in SPLITS},
-        }
+        measured = self._stats.measured_success_rate()
+        meta.setdefault("success_rate", measured["episodes"]["all"])
+        meta["measured_success_rate"] = measured
         f = self._file
-        meta["counts"] = {
-            **{f"{s}_episodes": self._rows[s]["episode"] for s in SPLITS},
-            **{f"{s}_transitions": self._rows[s]["act"] for s in SPLITS},
-            **{f"{s}_observations": self._rows[s]["obs"] for s in SPLITS},
-            "success_examples": int(f[SUCCESS_GROUP]["observations"].shape[0]),
-        }
+        meta["counts"] = self._stats.counts(int(f[SUCCESS_GROUP]["observations"].shape[0]))
         meta["shapes"] = {
             "observation": list(f["train/observations"].shape[1:]),
             "action": list(f["train/actions"].shape[1:]),
