@@ -244,6 +244,7 @@ def export_minari(
                 meta["laeo_policy_params"] = np.asarray(ep["policy_params"], dtype=np.float64)
             episode_meta.append(meta)
     kwargs: dict[str, Any] = dict(minari_kwargs)
+    _add_reference_returns(kwargs, dataset, env)
     if "jpeg_encoding" in inspect.signature(minari.create_dataset_from_buffers).parameters:
         kwargs.setdefault("jpeg_encoding", False)  # lossless, like our own files
     with warnings.catch_warnings():
@@ -280,6 +281,40 @@ def export_minari(
         sidecar["judged_by"] = np.asarray(str(ex.judged_by))
     np.savez(Path(out.storage.data_path) / SIDECAR, **sidecar)
     return out
+
+
+def reference_returns(dataset: Dataset) -> tuple[float, float] | None:
+    """Minari's ``(ref_min_score, ref_max_score)`` of a named dataset: the mean episode
+    returns of random and expert policies in the exported reward (the per-step success flag),
+    from the dataset card; ``None`` for data without a recipe or without measured scores."""
+    from laeo_data import recipes, reference
+
+    name, version = dataset.name, dataset.metadata.get("dataset_version")
+    try:
+        recipe = recipes.get_recipe(name, version)
+        scores = reference.reference_scores(recipe)
+    except (KeyError, ValueError, TypeError):
+        return None
+    if scores.random_return is None or scores.expert_return is None:
+        return None
+    return float(scores.random_return), float(scores.expert_return)
+
+
+def _add_reference_returns(kwargs: dict[str, Any], dataset: Dataset, env: Any) -> None:
+    """Fill Minari's reference returns from the dataset card unless the caller chose them.
+
+    Minari records them only with an evaluation env, so the dataset's own registered env is
+    named as ``eval_env`` when the caller passes neither ``env`` nor ``eval_env``."""
+    if {"ref_min_score", "ref_max_score", "expert_policy"} & set(kwargs):
+        return
+    returns = reference_returns(dataset)
+    if returns is None:
+        return
+    if env is None and "eval_env" not in kwargs:
+        if dataset.env_id not in gym.registry:
+            return
+        kwargs["eval_env"] = dataset.env_id
+    kwargs["ref_min_score"], kwargs["ref_max_score"] = returns
 
 
 def _leaves(obs: Any, prefix: str = "") -> list[tuple[str, np.ndarray]]:

@@ -58,7 +58,8 @@ def reference_scores(name: str | recipes.Recipe) -> ReferenceScores:
     stored = recipe.reference_scores
     if not stored or stored.get("random") is None or stored.get("expert") is None:
         raise KeyError(
-            f"{name}: no reference scores recorded in {recipes.recipe_file(name)}; measure them "
+            f"{name}: no reference scores recorded in {recipes.recipe_file(name, recipe.version)}; "
+            "measure them "
             f"with `python benchmarks/reference_scores.py --write {name}`"
         )
     return ReferenceScores(

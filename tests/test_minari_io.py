@@ -113,3 +113,29 @@ def test_split_helpers_survive_concat():
 
     train = concat_episodes(make_episodes(3))
     assert train.num_observations == len(train.observations)
+
+
+def test_export_carries_the_dataset_cards_reference_returns(tmp_path, minari_root):
+    """Minari normalises returns: a named dataset's export records the card's random and
+    expert returns (in the exported reward's units) as ref_min_score / ref_max_score."""
+    from laeo_data import recipes
+    from laeo_data.minari_io import reference_returns
+
+    meta = {
+        "env_id": "LAEO/FetchReach-v0",
+        "env_kwargs": {},
+        "dataset_name": "fetch_reach_medium",
+        "dataset_version": 2,
+        "success_examples_judged_by": "info['is_success'] of the env",
+    }
+    path, *_ = write(tmp_path / "fetch_reach_medium-v2.h5", metadata=meta)
+    ours = laeo_data.load(path, quiet=True)
+    card = recipes.get_recipe("fetch_reach_medium").reference_scores
+    assert reference_returns(ours) == (card["random_return"], card["expert_return"])
+    out = export_minari(ours, "laeo/reach-v0")
+    assert out.storage.metadata["ref_min_score"] == card["random_return"]
+    assert out.storage.metadata["ref_max_score"] == card["expert_return"]
+    # data without a recipe exports without reference scores
+    plain, *_ = write(tmp_path / "toy-v1.h5")
+    assert reference_returns(laeo_data.load(plain, quiet=True)) is None
+    assert "ref_max_score" not in export_minari(laeo_data.load(plain, quiet=True)).storage.metadata
