@@ -278,3 +278,47 @@ def test_the_checker_sees_lazy_circles_hidden_imports_and_init_imports(tmp_path,
     assert {"pkg.a", "pkg.b"} <= set(graph.edges["pkg.h"])
     assert "from pkg.a import f" not in describe_cycle(graph, found[0])  # steps, not source
     assert "line" in describe_cycle(graph, found[0])
+
+
+# --------------------------------------------------------------------------------------------
+# The layers (docs/architecture.md): what a few load-bearing modules may import.
+
+#: laeo_data modules the file format may import (it never reaches up to recipes or the hub).
+FORMAT_MAY_IMPORT = {
+    "laeo_data.dataset",
+    "laeo_data.paths",
+    "laeo_data.fileio",
+    "laeo_data.versions",
+}
+#: Collection (episodes, shards, splits) stands below the recipes and the hub.
+COLLECTION = (
+    "laeo_data.rollout",
+    "laeo_data.behaviour",
+    "laeo_data.shards",
+    "laeo_data.assemble",
+    "laeo_data.ray_backend",
+    "laeo_data.collect",
+)
+ABOVE_COLLECTION = {"laeo_data.recipes", "laeo_data.hub", "laeo_data.fingerprint", "laeo_data"}
+
+
+def _package_imports(name: str) -> set[str]:
+    return {t for t in GRAPH.edges[name] if t.split(".")[0] in PACKAGES}
+
+
+def test_the_format_imports_nothing_above_it():
+    for name in GRAPH.modules:
+        if name == "laeo_data.format" or name.startswith("laeo_data.format."):
+            above = {
+                t
+                for t in _package_imports(name)
+                if not t.startswith("laeo_data.format") and t not in FORMAT_MAY_IMPORT
+            }
+            assert not above, f"{name} imports {sorted(above)} (the format stands below them)"
+
+
+def test_collection_imports_nothing_above_it():
+    for name in COLLECTION:
+        above = _package_imports(name) & ABOVE_COLLECTION
+        assert not above, f"{name} imports {sorted(above)} (collection stands below them)"
+    assert _package_imports("laeo_data.ray_backend") == {"laeo_data.shards"}
