@@ -240,8 +240,8 @@ class _FetchEnv(LAEOEnv):
         ``options={"start_offset": r}`` (metres, default 0) then moves the gripper to its
         initial position plus about an offset drawn from ``U(-r, r)^3`` with this env's
         ``np_random`` (after the block, so the block's draw is the same as without the option),
-        by two ordinary steps of a constant action. Datasets are collected without it; evaluation of FetchReach uses it
-        (:attr:`FetchReachEnv.evaluation_reset_options`).
+        by two ordinary steps of a constant action. Datasets are collected without it;
+        evaluation of FetchReach uses it (:attr:`FetchReachEnv.evaluation_reset_options`).
         """
         super().reset(seed=seed)
         options = dict(options or {})

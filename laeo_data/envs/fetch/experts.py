@@ -37,7 +37,8 @@ EXPERT = {
     "contact": 0.045,  # gripper-to-block-centre distance while pushing (half block + finger)
     "max_lateral": 0.02,  # gripper this far off the block->goal line while pushing: re-approach
     "aligned_lateral": 0.01,  # lateral error accepted to start a push
-    "min_behind": 0.02,  # gripper less than this behind the block centre (beside/past it): re-approach
+    # gripper less than this behind the block centre (beside or past it): re-approach
+    "min_behind": 0.02,
     "start_behind": 0.03,  # a push starts only with the gripper at least this far behind the centre
     "low": 0.02,  # the gripper counts as down within this above the push height
     "safe_margin": 0.02,  # within this below the safe height the gripper may move sideways
