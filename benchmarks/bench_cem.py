@@ -32,7 +32,7 @@ from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.api import Agent
 from laeo_algo.cem import CEMConfig, CEMPolicy, cem_action, cem_maximize
-from laeo_algo.config import get_config
+from laeo_algo.registry import get_config
 
 RESULTS = Path(__file__).parent / "results" / "bench_cem.json"
 

@@ -33,11 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from laeo_algo.agents.base import DataSpec
+from laeo_algo.agents.base import DataSpec, DeviceData
 from laeo_algo.agents.laeo import LAEOAgent
-from laeo_algo.config import get_config
 from laeo_algo.parallel import run_parallel
-from laeo_algo.sampler import DeviceData
+from laeo_algo.registry import get_config
 from laeo_algo.train import run_steps
 
 RESULTS = Path(__file__).parent / "results" / "bench_train.json"

@@ -13,14 +13,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from laeo_algo.agents import AGENTS
-from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
+from laeo_algo.agents.base import (
+    AgentBase,
+    DataSpec,
+    DeviceData,
+    TrainState,
+    config_to_dict,
+    device_data,
+)
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
-from laeo_algo.config import config_to_dict, get_config
 from laeo_algo.errors import RunError
 from laeo_algo.evaluate import EvalResult, evaluate
 from laeo_algo.normalization import ObsNormalizer
-from laeo_algo.sampler import DeviceData, device_data
+from laeo_algo.registry import agent_class, config_from_meta, get_config
 from laeo_algo.train import TrainLog, run_steps, train_loop
 
 
@@ -128,8 +133,9 @@ class Agent:
 
 
 def _build(meta: dict[str, Any]) -> AgentBase:
-    agent_cls, cfg_cls = AGENTS[meta["agent"]]
-    return agent_cls(cfg_cls(**meta["config"]), DataSpec.from_dict(meta["spec"]))
+    method = meta["agent"]
+    config = config_from_meta(method, meta["config"])
+    return agent_class(method)(config, DataSpec.from_dict(meta["spec"]))
 
 
 def load_agent(path: str | os.PathLike[str]) -> Agent:
@@ -198,13 +204,13 @@ def fit(
     Args:
         dataset: a ``laeo_data.Dataset`` (state or image; images are used when present).
         config: preset name (``"paper"``, ``"small"``, ...) of ``method`` or a config of that
-            method's class (``laeo_algo.config.CONFIG_CLASSES``). ``None`` picks the preset by
+            method's class (``laeo_algo.registry.CONFIG_CLASSES``). ``None`` picks the preset by
             backend (:func:`default_preset`: ``paper`` on a GPU/TPU, ``small`` on a CPU) and
             prints one line with the choice, the reason and the expected wall time, measured on
             a short warm-up. ``config="paper"`` forces the paper preset anywhere.
         method: ``"laeo"`` (default), ``"gcrl"``, ``"bc"``, ``"oril"``, ``"purl"`` or
             ``"td3bc_oracle"`` (the oracle-reward upper bound: the only method that reads the
-            dataset's ``success`` flags); see ``laeo_algo.agents.AGENTS``.
+            dataset's ``success`` flags); see ``laeo_algo.registry.AGENTS``.
         steps: total gradient steps (default ``config.steps``).
         seed: seeds parameter init and every minibatch/actor draw.
         num_success_examples: use the first N of the dataset's example pool (default: config's;
@@ -225,9 +231,7 @@ def fit(
         laeo_algo.errors.RunError: ``steps`` < 1, or a checkpoint that cannot be resumed.
         laeo_algo.train.NonFiniteLossError: a loss became NaN/inf (the last good checkpoint stays).
     """
-    if method not in AGENTS:
-        raise KeyError(f"unknown method {method!r}; known: {sorted(AGENTS)}")
-    agent_cls, _ = AGENTS[method]
+    agent_cls = agent_class(method)
     auto = config is None
     if auto:
         config, reason = default_preset()

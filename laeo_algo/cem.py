@@ -26,47 +26,19 @@ critic's own ``phi``/``psi`` applied to the tiled population; the only path for 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from functools import partial
-from typing import Any, Literal
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from laeo_algo.agents.base import AgentBase
-from laeo_algo.config import ComputeDtype
-from laeo_algo.networks import ContrastiveCritic, matmul
+from laeo_algo.cem_config import CEMConfig
+from laeo_algo.networks import ComputeDtype, ContrastiveCritic, matmul
 
-CEMScoring = Literal["folded", "apply"]
-
-
-@dataclass(frozen=True)
-class CEMConfig:
-    """CEM hyper-parameters (defaults: the paper's)."""
-
-    iterations: int = 10
-    population: int = 10_000
-    elites: int = 2_000
-    init_var: float = 2.0  # initial covariance init_var * I
-    min_var: float = 1e-6  # eigenvalue floor of the sampling covariance
-    # How the population is scored (module doc): "folded" for contrastive critics, "apply" the
-    # generic critic call (what CEM did before; kept to measure against).
-    scoring: CEMScoring = "folded"
-    # Input precision of the folded path's hidden GEMMs (f32 accumulation either way).
-    compute_dtype: ComputeDtype = "bfloat16"
-
-    def __post_init__(self) -> None:
-        if not 0 < self.elites <= self.population:
-            raise ValueError("need 0 < elites <= population")
-        if self.iterations < 1 or self.init_var <= 0 or self.min_var <= 0:
-            raise ValueError("iterations, init_var and min_var must be positive")
-        if self.scoring not in ("folded", "apply"):
-            raise ValueError(f"scoring must be 'folded' or 'apply', got {self.scoring!r}")
-        if self.compute_dtype not in ("float32", "bfloat16"):
-            raise ValueError(
-                f"compute_dtype must be 'float32' or 'bfloat16', got {self.compute_dtype!r}"
-            )
+#: The paper's CEM (the default of every function here).
+PAPER_CEM = CEMConfig()
 
 
 def _sqrt_cov(cov: jax.Array, init_var: float, min_var: float) -> jax.Array:
@@ -82,7 +54,7 @@ def cem_maximize(
     score_fn: Callable[[jax.Array], jax.Array],
     key: jax.Array,
     action_dim: int,
-    config: CEMConfig = CEMConfig(),
+    config: CEMConfig = PAPER_CEM,
 ) -> tuple[jax.Array, jax.Array]:
     """Maximise ``score_fn`` over ``[-1, 1]^action_dim`` by CEM (jittable; see module doc).
 
@@ -187,7 +159,7 @@ def cem_action(
     obs: jax.Array,
     example: jax.Array,
     key: jax.Array,
-    config: CEMConfig = CEMConfig(),
+    config: CEMConfig = PAPER_CEM,
 ) -> tuple[jax.Array, jax.Array]:
     """Jitted CEM action ``(action_dim,)`` and its score for one observation and example."""
     critic = getattr(impl, "critic", None)

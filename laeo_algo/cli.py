@@ -4,6 +4,9 @@ Errors are one line on stderr (what is wrong, the file or argument, the fix): ex
 runtime errors (a bad dataset or checkpoint, a failed run), 2 for usage errors (bad arguments,
 an unwritable ``--out``, an unknown ``--env``), found before any training starts. ``--debug``
 shows the traceback as well.
+
+Building the parser imports nothing heavy (``laeo --help`` does not import JAX): each command
+imports what it needs when it runs, and methods and presets are checked by the registry there.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from laeo_algo.config import CONFIG_CLASSES, PRESETS
 from laeo_algo.errors import LaeoAlgoError
 from laeo_data.cli_common import UsageError, int_at_least, one_line, run_command
 
@@ -69,9 +71,10 @@ def _check_env_id(env_id: str) -> None:
 
 
 def _train(args: argparse.Namespace) -> None:
-    import laeo_algo
     import laeo_data  # lazily: only training needs the dataset layer
+    from laeo_algo.api import fit
     from laeo_algo.checkpoint import write_atomic
+    from laeo_algo.registry import get_config
 
     stem = Path(str(args.dataset)).stem
     if args.method != "laeo":  # LAEO keeps its historical run name
@@ -84,7 +87,7 @@ def _train(args: argparse.Namespace) -> None:
         )
     overrides = {"actor_variant": args.actor_variant} if args.actor_variant else {}
     try:  # the config is an argument too: check it before loading anything
-        cfg = laeo_algo.get_config(args.preset, method=args.method, **overrides)
+        cfg = get_config(args.preset, method=args.method, **overrides)
     except (KeyError, TypeError, ValueError) as err:
         raise UsageError(
             f"--preset {args.preset} --method {args.method}: {one_line(err)}"
@@ -93,7 +96,7 @@ def _train(args: argparse.Namespace) -> None:
     dataset = laeo_data.load(args.dataset)
     if args.num_success_examples is not None:
         dataset.select_success_examples(args.num_success_examples)  # too many: fail now
-    agent = laeo_algo.fit(
+    agent = fit(
         dataset,
         cfg,
         method=args.method,
@@ -116,15 +119,15 @@ def _train(args: argparse.Namespace) -> None:
 
 
 def _eval(args: argparse.Namespace) -> None:
-    import laeo_algo
+    from laeo_algo.api import load_agent
     from laeo_algo.errors import RunError
-    from laeo_algo.evaluate import make_env
+    from laeo_algo.evaluate import evaluate, make_env
 
     if args.env is not None:
         _check_env_id(args.env)
     if args.json is not None:
         _check_writable_file(Path(args.json), "--json")
-    agent = laeo_algo.load_agent(args.checkpoint)
+    agent = load_agent(args.checkpoint)
     env_id = args.env or agent.meta.get("env_id")
     if env_id is None:
         raise UsageError(
@@ -148,7 +151,7 @@ def _eval(args: argparse.Namespace) -> None:
             f"trained on {want}; pass the --env it was trained for"
         )
     try:
-        res = laeo_algo.evaluate(agent, env, args.episodes, args.seed)
+        res = evaluate(agent, env, args.episodes, args.seed)
     finally:
         env.close()
     summary = {
@@ -167,9 +170,9 @@ def _eval(args: argparse.Namespace) -> None:
 
 
 def _quickstart(args: argparse.Namespace) -> None:
-    from laeo_algo import quickstart
+    from laeo_algo.quickstart import report, run
 
-    result = quickstart.run(
+    result = run(
         args.dataset,
         steps=args.steps,
         episodes=args.episodes,
@@ -177,11 +180,13 @@ def _quickstart(args: argparse.Namespace) -> None:
         jobs=args.jobs,
         progress=not args.no_progress,
     )
-    print(quickstart.report(result))
+    print(report(result))
 
 
 def _reproduce(args: argparse.Namespace) -> None:
-    from laeo_algo.experiments import EXPERIMENTS, run_experiments, write_report
+    from laeo_algo.experiments.report import write_report
+    from laeo_algo.experiments.runner import run_experiments
+    from laeo_algo.experiments.specs import EXPERIMENTS
 
     names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
     paths = run_experiments(
@@ -199,7 +204,7 @@ def _reproduce(args: argparse.Namespace) -> None:
 
 
 def _report(args: argparse.Namespace) -> None:
-    from laeo_algo.experiments import write_report
+    from laeo_algo.experiments.report import write_report
 
     for path in write_report(args.out, args.scale):
         print(f"wrote {path}")
@@ -221,13 +226,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="train LAEO on a dataset (name or .h5 path, via laeo_data.load)",
     )
     t.add_argument("dataset")
+    # No argparse choices for --method/--preset: listing them would import every agent (and
+    # JAX) to build the parser; the registry checks them when the command runs (exit 2).
     t.add_argument(
         "--method",
         default="laeo",
-        choices=list(CONFIG_CLASSES),
-        help="laeo (default) or a baseline: gcrl, bc, oril, purl, td3bc_oracle (oracle reward)",
+        help='laeo (default) or a baseline (docs/algorithm.md, "Baselines"); an unknown '
+        "name is an error that lists them",
     )
-    t.add_argument("--preset", default="paper", choices=sorted(PRESETS))
+    t.add_argument(
+        "--preset",
+        default="paper",
+        help="a preset of the method: paper (default), small or paper_im2col",
+    )
     t.add_argument(
         "--steps", type=positive, default=None, help="gradient steps, >= 1 (default: the preset's)"
     )

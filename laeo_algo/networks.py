@@ -17,13 +17,21 @@ GPU's tensor cores alike.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.config import ComputeDtype, ConvLayers
+#: Matmul/conv input precision (see :func:`matmul`); accumulation is always f32.
+ComputeDtype = Literal["float32", "bfloat16"]
+#: How the conv torso computes its convolutions ("auto": im2col on CPU, XLA elsewhere).
+ConvImpl = Literal["auto", "xla", "im2col"]
+#: (features, kernel size, stride) of each conv layer; SAME padding, ReLU after every layer.
+ConvLayers = tuple[tuple[int, int, int], ...]
+
+NATURE_TORSO: ConvLayers = ((32, 8, 4), (64, 4, 2), (64, 3, 1))  # flatten 8*8*64 = 4096 at 64x64
+SMALL_TORSO: ConvLayers = ((16, 8, 4), (32, 4, 2))  # flatten 8*8*32 = 2048 at 64x64
 
 glorot = nn.initializers.glorot_uniform()
 zeros = nn.initializers.zeros

@@ -51,8 +51,8 @@ def fit_and_evaluate(
     """
     import laeo_data
     from laeo_algo.api import fit
-    from laeo_algo.config import get_config
     from laeo_algo.evaluate import evaluate
+    from laeo_algo.registry import get_config
 
     started = time.time()
     data = laeo_data.load(dataset, quiet=True)

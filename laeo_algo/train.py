@@ -14,9 +14,8 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from laeo_algo.agents.base import AgentBase, TrainState
+from laeo_algo.agents.base import AgentBase, DeviceData, TrainState
 from laeo_algo.checkpoint import save_checkpoint
-from laeo_algo.sampler import DeviceData
 
 
 class NonFiniteLossError(FloatingPointError):

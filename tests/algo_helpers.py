@@ -26,7 +26,7 @@ def tiny(method: str, **overrides: Any) -> Any:
     """The ``small`` preset of ``method`` shrunk by :data:`TINY_OVERRIDES`, then ``overrides``."""
     import dataclasses
 
-    from laeo_algo.config import CONFIG_CLASSES, get_config
+    from laeo_algo.registry import CONFIG_CLASSES, get_config
 
     names = {f.name for f in dataclasses.fields(CONFIG_CLASSES[method])}
     tiny_fields = {k: v for k, v in TINY_OVERRIDES.items() if k in names}

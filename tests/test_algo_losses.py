@@ -9,11 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from laeo_algo.agents.base import DataSpec
+from laeo_algo.agents.base import Batch, DataSpec
 from laeo_algo.agents.laeo import LAEOAgent, critic_loss_from_logits, q_values
-from laeo_algo.config import get_config
 from laeo_algo.networks import ConvTorso, TanhGaussian
-from laeo_algo.sampler import Batch
+from laeo_algo.registry import get_config
 
 
 @functools.lru_cache

@@ -102,7 +102,7 @@ def test_load_agent_roundtrip(ds, tmp_path) -> None:
 def test_nan_guard_keeps_last_good_checkpoint(ds, tmp_path) -> None:
     agent = laeo_algo.fit(ds, TINY, steps=20, checkpoint_dir=tmp_path, eval_every=0, progress=False)
     before = (tmp_path / "checkpoint.msgpack").read_bytes()
-    from laeo_algo.sampler import device_data
+    from laeo_algo.agents.base import device_data
 
     data = device_data(ds.train, ds.success_examples, use_images=False)
     poisoned = data.replace(obs=jnp.full_like(data.obs, jnp.nan))

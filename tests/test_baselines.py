@@ -12,12 +12,10 @@ import pytest
 from algo_helpers import PointEnv, point_dataset, tiny
 
 import laeo_algo
-from laeo_algo.agents import AGENTS, METHODS
-from laeo_algo.agents.base import DataSpec
+from laeo_algo.agents.base import DataSpec, device_data, sample_transitions
 from laeo_algo.agents.oril import bce_loss
 from laeo_algo.agents.purl import pu_loss
-from laeo_algo.config import CONFIG_CLASSES, get_config
-from laeo_algo.sampler import device_data, sample_transitions
+from laeo_algo.registry import AGENTS, CONFIG_CLASSES, METHODS, get_config
 
 
 def _fit(ds, method: str, steps: int = 20, **kw):
@@ -72,7 +70,7 @@ def test_bce_and_pu_losses_match_numpy() -> None:
 def test_registry_and_presets() -> None:
     assert set(METHODS) == {"laeo", "gcrl", "bc", "td3bc_oracle", "oril", "purl"}
     for m in METHODS:
-        assert AGENTS[m][1] is CONFIG_CLASSES[m] and AGENTS[m][0].name == m
+        assert AGENTS[m].config_class is CONFIG_CLASSES[m] and AGENTS[m].name == m
         for preset in ("paper", "small"):
             assert type(get_config(preset, method=m)) is CONFIG_CLASSES[m]
         assert get_config("small", method=m).batch_size == 256
@@ -109,9 +107,11 @@ def test_learned_reward_ranks_success_above_failures(method) -> None:
     data = point_dataset(seed=3, episodes=100, horizon=20, n_examples=20)
     agent = _fit(data, method, steps=400, config=tiny(method, steps_per_call=100))
     obs = data.train.observations
-    logits = np.asarray(agent.impl.reward_logits(agent.params, agent.normalize(obs)))
+    logits = np.asarray(agent.impl.reward_model.logits(agent.params, agent.normalize(obs)))
     ex = np.asarray(
-        agent.impl.reward_logits(agent.params, agent.normalize(data.success_examples.observations))
+        agent.impl.reward_model.logits(
+            agent.params, agent.normalize(data.success_examples.observations)
+        )
     )
     failed = logits[~data.train.success]
     # AUC of success examples vs failed dataset states.
@@ -134,13 +134,13 @@ def test_td_target_uses_learned_reward_not_the_oracle(ds) -> None:
     y_i, _ = impl.td_target(params, b_i, key)
     np.testing.assert_array_equal(np.asarray(y_h), np.asarray(y_i))
     # y = sigmoid(D(s')) + gamma * min_h Q'_h(s', pi'(s')), by hand from the networks.
-    r = jax.nn.sigmoid(impl.reward_net.apply(params["reward"], b_h.next_obs))
+    r = jax.nn.sigmoid(impl.reward_model.net.apply(params["reward"], b_h.next_obs))
     a2 = impl.actor.apply(params["target_actor"], b_h.next_obs)
     q2 = jnp.min(impl.critic.apply(params["target_critic"], b_h.next_obs, a2), axis=0)
     np.testing.assert_allclose(np.asarray(y_h), np.asarray(r + 0.99 * q2), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(r_h), np.asarray(r), rtol=1e-6)
     # The oracle agent, same networks, does read the flags (and they flip its reward).
-    oracle = AGENTS["td3bc_oracle"][0](tiny("td3bc_oracle", policy_noise=0.0), impl.spec)
+    oracle = AGENTS["td3bc_oracle"](tiny("td3bc_oracle", policy_noise=0.0), impl.spec)
     _, ro_h = oracle.td_target(params, b_h, key)
     _, ro_i = oracle.td_target(params, b_i, key)
     np.testing.assert_array_equal(np.asarray(ro_h), 1.0 - np.asarray(ro_i))
@@ -150,14 +150,14 @@ def test_td_target_uses_learned_reward_not_the_oracle(ds) -> None:
 def test_only_the_oracle_reads_success(ds, method) -> None:
     # Removing or inverting the oracle flags changes nothing bit-for-bit for the other methods.
     base = _fit(ds, method)
-    assert not AGENTS[method][0].needs_success
+    assert not AGENTS[method].needs_success
     assert _same(base, _fit(_with_success(ds, None), method))
     assert _same(base, _fit(_with_success(ds, ~ds.train.success), method))
     assert device_data(ds.train, ds.success_examples, use_images=False).success is None
 
 
 def test_oracle_requires_and_uses_success(ds) -> None:
-    assert AGENTS["td3bc_oracle"][0].needs_success
+    assert AGENTS["td3bc_oracle"].needs_success
     with pytest.raises(ValueError, match="success"):
         _fit(_with_success(ds, None), "td3bc_oracle")
     a = _fit(ds, "td3bc_oracle")
@@ -166,7 +166,7 @@ def test_oracle_requires_and_uses_success(ds) -> None:
 
 # --------------------------------------------------------------------------- TD3+BC mechanics
 def test_policy_delay_and_targets(ds) -> None:
-    impl = AGENTS["oril"][0](tiny("oril"), DataSpec((2,), 2, False, 10))
+    impl = AGENTS["oril"](tiny("oril"), DataSpec((2,), 2, False, 10))
     data = device_data(ds.train, ds.success_examples, use_images=False)
     s0 = impl.init(jax.random.PRNGKey(0))
     step = jax.jit(impl.update)
@@ -273,7 +273,7 @@ def test_oril_and_purl_beat_bc_on_point_reaching() -> None:
 
 
 def _fixed_transitions(spec: DataSpec, b: int = 16, seed: int = 0):
-    from laeo_algo.sampler import Transitions
+    from laeo_algo.agents.base import Transitions
 
     rng = np.random.default_rng(seed)
     d = spec.obs_shape[0]
@@ -288,7 +288,7 @@ def _fixed_transitions(spec: DataSpec, b: int = 16, seed: int = 0):
 def test_td3bc_actor_loss_on_a_fixed_batch() -> None:
     """-(alpha / mean|Q|) mean Q(s, pi(s)) + mean (pi(s) - a)^2, Q the first critic head."""
     spec = DataSpec((3,), 2, False, 4)
-    impl = AGENTS["td3bc_oracle"][0](tiny("td3bc_oracle", alpha=0.7), spec)
+    impl = AGENTS["td3bc_oracle"](tiny("td3bc_oracle", alpha=0.7), spec)
     params = impl.init(jax.random.PRNGKey(0)).params
     batch = _fixed_transitions(spec)
     loss, metrics = impl.actor_loss(params["actor"], params["critic"], batch)
@@ -316,10 +316,10 @@ def test_td3bc_actor_loss_on_a_fixed_batch() -> None:
 
 def test_gcrl_actor_loss_on_a_fixed_batch() -> None:
     """lambda NLL(a | s, g) - (1 - lambda) min_h f_h(s, a~pi(.|s, g), g), g the batch future."""
-    from laeo_algo.sampler import Batch
+    from laeo_algo.agents.base import Batch
 
     spec = DataSpec((3,), 2, False, 4)
-    impl = AGENTS["gcrl"][0](tiny("gcrl", bc_coef=0.3), spec)
+    impl = AGENTS["gcrl"](tiny("gcrl", bc_coef=0.3), spec)
     params = impl.init(jax.random.PRNGKey(1)).params
     rng = np.random.default_rng(2)
     b = 8

@@ -33,9 +33,9 @@ import pytest
 import laeo_algo
 import laeo_data
 from laeo_algo.cem import CEMConfig, CEMPolicy, population_score
-from laeo_algo.config import get_config
 from laeo_algo.evaluate import make_env
 from laeo_algo.experiments.runner import RandomPolicy
+from laeo_algo.registry import get_config
 
 ENV_ID = "LAEO/SawyerDrawerMultitask-v0"
 #: A test-budget CEM (the paper's is 10 x 10,000 / 2,000: ~25x the compute per env step).

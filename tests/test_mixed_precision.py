@@ -8,11 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from laeo_algo.agents.base import DataSpec
+from laeo_algo.agents.base import DataSpec, sample_batch
 from laeo_algo.agents.laeo import LAEOAgent, nce_logits
-from laeo_algo.config import SMALL_TORSO, get_config
-from laeo_algo.networks import Dense, conv_im2col, matmul
-from laeo_algo.sampler import sample_batch
+from laeo_algo.networks import SMALL_TORSO, Dense, conv_im2col, matmul
+from laeo_algo.registry import get_config
 
 # bf16 keeps 8 significant bits (relative rounding 2^-9 = 0.2%). Through the small critic (3
 # layers of 256 units, after a 2-layer conv torso for images) the NCE logits of a fixed batch stay within these fractions of the f32
@@ -80,7 +79,7 @@ def test_bf16_im2col_conv_close_to_f32() -> None:
 
 def _logits_and_update(dtype: str, is_image: bool):
     rng = np.random.default_rng(0)
-    from laeo_algo.sampler import DeviceData
+    from laeo_algo.agents.base import DeviceData
 
     ep, horizon = 40, 20
     n_obs = ep * (horizon + 1)
@@ -140,7 +139,7 @@ def test_compute_dtype_is_validated() -> None:
 
 
 def test_preset_dtypes() -> None:
-    from laeo_algo.config import METHOD_PRESETS
+    from laeo_algo.registry import METHOD_PRESETS
 
     for method, presets in METHOD_PRESETS.items():
         assert presets["paper"].compute_dtype == "bfloat16", method

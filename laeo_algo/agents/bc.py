@@ -3,23 +3,65 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
-from laeo_algo.agents.common import adam_step, dummy_obs
-from laeo_algo.config import BCConfig
-from laeo_algo.networks import Actor
-from laeo_algo.sampler import DeviceData, Transitions, sample_transitions
+from laeo_algo.agents.base import (
+    AgentBase,
+    ConfigMixin,
+    DataSpec,
+    DeviceData,
+    TrainState,
+    Transitions,
+    adam_step,
+    dummy_obs,
+    make_presets,
+    sample_transitions,
+)
+from laeo_algo.networks import NATURE_TORSO, Actor, ComputeDtype, ConvImpl, ConvLayers
+
+
+# ----------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class BCConfig(ConfigMixin):
+    """Behaviour cloning: LAEO's tanh-Gaussian actor trained on -log pi(a_data|s) alone."""
+
+    actor_hidden: tuple[int, ...] = (1024, 1024)
+    min_std: float = 0.1
+    log_prob_clip: float = 0.999
+    actor_lr: float = 3e-4
+    adam_eps: float = 1e-7
+    batch_size: int = 1024
+    image_batch_size: int = 256
+    conv_layers: ConvLayers = NATURE_TORSO
+    conv_impl: ConvImpl = "auto"
+    compute_dtype: ComputeDtype = "bfloat16"  # as LAEOConfig.compute_dtype
+    steps: int = 500_000
+    steps_per_call: int = 10
+    num_success_examples: int | None = None  # examples are not used; kept for a uniform fit()
+    normalize_obs: bool = True  # as LAEOConfig.normalize_obs
+
+    def __post_init__(self) -> None:
+        self._normalise()
+
+
+#: BC's named presets (see :func:`make_presets`).
+PRESETS: dict[str, BCConfig] = make_presets(BCConfig, {"actor_hidden": (256, 256)})
+
+
+# ----------------------------------------------------------------------------- agent
 
 
 class BCAgent(AgentBase):
     """Maximum-likelihood BC; evaluation action ``tanh(mean)`` as LAEO's."""
 
     name: ClassVar[str] = "bc"
+    config_class: ClassVar[type[BCConfig]] = BCConfig
+    presets: ClassVar[dict[str, BCConfig]] = PRESETS
     config: BCConfig
 
     def __init__(self, config: BCConfig, spec: DataSpec) -> None:

@@ -8,7 +8,7 @@ last axis: features for states, channels for images), with per-row loss
     lambda * (-log pi(a_data | s, g)) + (1 - lambda) * (-min_h f_h(s, a~pi(.|s, g), g)).
 
 At test time the policy averages over the N success examples (the paper's
-E_{s*}[pi(a | s, s*)]), see :class:`~laeo_algo.config.GCRLConfig.goal_average`:
+E_{s*}[pi(a | s, s*)]), see :attr:`GCRLConfig.goal_average`:
 ``"policy"`` = ``mean_k tanh(mu(s, s*_k))``; ``"pre_tanh"`` = ``tanh(mean_k mu(s, s*_k))``.
 The examples are stored in ``params["goals"]`` (not trained; filled by :meth:`prepare`), so a
 checkpoint is self-contained.
@@ -16,22 +16,63 @@ checkpoint is self-contained.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.agents.base import TrainState
-from laeo_algo.agents.common import dummy_obs
-from laeo_algo.agents.laeo import LAEOAgent, q_values, regularised_actor_loss
-from laeo_algo.config import GCRLConfig
-from laeo_algo.sampler import Batch, DeviceData
+from laeo_algo.agents.base import Batch, DeviceData, TrainState, dummy_obs, make_presets
+from laeo_algo.agents.laeo import (
+    SMALL_NETWORKS,
+    LAEOAgent,
+    LAEOConfig,
+    q_values,
+    regularised_actor_loss,
+)
+
+GoalAverage = Literal["policy", "pre_tanh"]
+
+
+# ----------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class GCRLConfig(LAEOConfig):
+    """Goal-conditioned contrastive RL (Eysenbach et al. 2022) as the paper's baseline.
+
+    The same critic, sampler, optimiser and BC regulariser as LAEO; the actor is conditioned on
+    (s, g) with hindsight goals g (the sampled future state), so ``actor_variant`` is unused. At
+    test time the action averages the goal-conditioned policy over the success examples:
+
+    * ``"policy"`` (default): ``mean_k tanh(mu(s, s*_k))``, the mean of the deterministic
+      actions of ``pi(.|s, s*_k)`` over all N examples (the paper's E_{s*}[pi(a|s, s*)] reduced
+      to one action);
+    * ``"pre_tanh"``: ``tanh(mean_k mu(s, s*_k))``, the mode of the tanh-Gaussian whose pre-tanh
+      mean is the average of the per-example means.
+    """
+
+    goal_average: GoalAverage = "policy"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.goal_average not in ("policy", "pre_tanh"):
+            raise ValueError(
+                f"goal_average must be 'policy' or 'pre_tanh', got {self.goal_average!r}"
+            )
+
+
+#: GCRL's named presets: LAEO's network sizes (see :func:`make_presets`).
+PRESETS: dict[str, GCRLConfig] = make_presets(GCRLConfig, SMALL_NETWORKS)
+
+
+# ----------------------------------------------------------------------------- agent
 
 
 class GCRLAgent(LAEOAgent):
     """Contrastive RL with an (s, g)-conditioned actor; acts by averaging over examples."""
 
     name: ClassVar[str] = "gcrl"
+    config_class: ClassVar[type[GCRLConfig]] = GCRLConfig
+    presets: ClassVar[dict[str, GCRLConfig]] = PRESETS
     config: GCRLConfig
 
     def init(self, key: jax.Array) -> TrainState:

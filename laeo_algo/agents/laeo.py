@@ -9,16 +9,108 @@ with both losses evaluated at the pre-update parameters.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
-from laeo_algo.config import LAEOConfig
-from laeo_algo.networks import Actor, ContrastiveCritic
-from laeo_algo.sampler import Batch, DeviceData, sample_batch
+from laeo_algo.agents.base import (
+    AgentBase,
+    Batch,
+    ConfigMixin,
+    DataSpec,
+    DeviceData,
+    TrainState,
+    make_presets,
+    sample_batch,
+)
+from laeo_algo.networks import (
+    NATURE_TORSO,
+    Actor,
+    ComputeDtype,
+    ContrastiveCritic,
+    ConvImpl,
+    ConvLayers,
+)
+
+ActorVariant = Literal["jensen", "logsumexp"]
+
+
+# ----------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class LAEOConfig(ConfigMixin):
+    """Hyper-parameters of LAEO (critic, actor, optimiser, sampler, batching).
+
+    Defaults are the ``paper`` preset.
+    """
+
+    # Critic f(s, a, s_f) = phi(s, a) . psi(s_f); hidden layers of phi and psi, then repr_dim.
+    critic_hidden: tuple[int, ...] = (1024, 1024)
+    repr_dim: int = 256
+    num_critics: int = 2  # twin (phi, psi) pairs; scores take the min over them
+    # Actor: MLP -> tanh-Gaussian with softplus scale + min_std.
+    actor_hidden: tuple[int, ...] = (1024, 1024)
+    min_std: float = 0.1
+    log_prob_clip: float = 0.999  # dataset actions are clipped to +-this before atanh
+    actor_variant: ActorVariant = "jensen"
+    bc_coef: float = 0.5  # lambda: weight of -log pi(a_data|s); (1 - lambda) weighs -q
+    # Optimiser (Adam for both networks).
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    adam_eps: float = 1e-7
+    # Hindsight relabelling.
+    discount: float = 0.99
+    distinct_episodes: bool = True  # rows of a batch from distinct episodes when possible
+    # Batching: state datasets use batch_size, image datasets image_batch_size.
+    batch_size: int = 1024
+    image_batch_size: int = 256
+    # Image torso (critic: one torso shared by state image, future image and both heads; actor:
+    # its own torso).
+    conv_layers: ConvLayers = NATURE_TORSO
+    # "im2col": the same function computed as patch matmuls (25x faster than XLA:CPU's conv
+    # gradients here); "auto": im2col on CPU, XLA convolutions on GPU/TPU.
+    conv_impl: ConvImpl = "auto"
+    # Matmul inputs in bf16 with f32 accumulation; parameters, optimiser state, losses, logits
+    # and log-probs stay f32 (laeo_algo.networks). The paper preset uses bf16: 2.1-2.4x the f32
+    # steps/s on this CPU's bf16 matrix units (and the fast path on a GPU). On the CPU the
+    # im2col conv torso stays f32 either way (bf16 measured 1.4-3x slower there: 16-64 output
+    # channels). The small preset keeps f32, see base.SMALL_COMMON.
+    compute_dtype: ComputeDtype = "bfloat16"
+    # Training length and how many gradient steps one jitted call runs (lax.scan).
+    steps: int = 500_000
+    steps_per_call: int = 10
+    # The first N examples of the pool (nested prefixes); None: every example of the pool. The
+    # paper uses 200.
+    num_success_examples: int | None = 200
+    # Standardise state observations with train-split mean/std (laeo_algo.normalization);
+    # False is the paper's raw inputs. Images are unaffected (/255 in the torso).
+    normalize_obs: bool = True
+
+    def __post_init__(self) -> None:
+        if self.actor_variant not in ("jensen", "logsumexp"):
+            raise ValueError(
+                f"actor_variant must be 'jensen' or 'logsumexp', got {self.actor_variant!r}"
+            )
+        if not 0.0 <= self.bc_coef <= 1.0:
+            raise ValueError(f"bc_coef must be in [0, 1], got {self.bc_coef}")
+        if self.num_critics < 1 or self.steps_per_call < 1:
+            raise ValueError("num_critics and steps_per_call must be >= 1")
+        self._normalise()
+
+
+#: Network sizes of LAEO's ``small`` preset (GCRL's too).
+SMALL_NETWORKS: dict[str, Any] = {
+    "critic_hidden": (256, 256),
+    "actor_hidden": (256, 256),
+    "repr_dim": 64,
+}
+#: LAEO's named presets (``paper``, ``small``, ``paper_im2col``; see :func:`make_presets`).
+PRESETS: dict[str, LAEOConfig] = make_presets(LAEOConfig, SMALL_NETWORKS)
+
+
+# ----------------------------------------------------------------------------- losses
 
 
 def nce_logits(
@@ -81,6 +173,8 @@ class LAEOAgent(AgentBase):
     """LAEO agent (see module doc); built from a :class:`LAEOConfig` and a :class:`DataSpec`."""
 
     name: ClassVar[str] = "laeo"
+    config_class: ClassVar[type[LAEOConfig]] = LAEOConfig
+    presets: ClassVar[dict[str, LAEOConfig]] = PRESETS
     config: LAEOConfig
 
     def __init__(self, config: LAEOConfig, spec: DataSpec) -> None:

@@ -1,4 +1,5 @@
-"""TD3+BC (Fujimoto & Gu 2021): the offline RL core of the reward-learning baselines.
+"""TD3+BC (Fujimoto & Gu 2021) with a reward part: the offline RL core of the reward-learning
+baselines (docs/algorithm.md, "Baselines").
 
 One update step on uniformly drawn transitions (s, a, s'):
 
@@ -10,34 +11,219 @@ One update step on uniformly drawn transitions (s, a, s'):
 * Every ``policy_delay`` steps: actor loss ``-(alpha / mean|Q_1|) mean Q_1(s, pi(s)) +
   mean (pi(s) - a)^2`` at the just-updated critic, then Polyak updates of both targets.
 
-The reward ``r`` is a hook: :class:`TD3BCOracleAgent` uses the dataset's oracle success flag of
-``s'`` (an upper bound that example-based methods cannot use); ORIL/PURL
-(:mod:`laeo_algo.agents.reward`) use a learned classifier trained in the same step.
+The reward ``r`` comes from a :class:`RewardModel` part the agent is built with (composition):
+:class:`OracleReward` (the dataset's oracle success flag of ``s'``; the ``td3bc_oracle`` upper
+bound that example-based methods cannot use, defined here) or :class:`ClassifierReward` (a
+success classifier trained in the same step; ORIL and PURL, :mod:`laeo_algo.agents.oril` and
+:mod:`laeo_algo.agents.purl`, differ only in its loss).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from laeo_algo.agents.base import AgentBase, DataSpec, TrainState
-from laeo_algo.agents.common import adam_step, dummy_action, dummy_obs, soft_update
-from laeo_algo.config import TD3BCConfig
-from laeo_algo.networks import DeterministicActor, QCritic
-from laeo_algo.sampler import DeviceData, Transitions, sample_transitions
+from laeo_algo.agents.base import (
+    AgentBase,
+    ConfigMixin,
+    DataSpec,
+    DeviceData,
+    TrainState,
+    Transitions,
+    adam_step,
+    dummy_action,
+    dummy_obs,
+    make_presets,
+    sample_transitions,
+    soft_update,
+)
+from laeo_algo.networks import (
+    NATURE_TORSO,
+    ComputeDtype,
+    ConvImpl,
+    ConvLayers,
+    DeterministicActor,
+    QCritic,
+    RewardClassifier,
+)
 
 
+# ----------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class TD3BCConfig(ConfigMixin):
+    """TD3+BC (Fujimoto & Gu 2021), the offline RL core of the reward-learning baselines.
+
+    Used as is by ``td3bc_oracle`` (dataset success flag as reward: an upper bound); ORIL and
+    PURL extend it with their reward classifier's fields. Critics are
+    twin LayerNorm-MLPs Q(s, a); the actor is a deterministic tanh MLP. Actor loss
+    ``-(alpha / mean|Q|) * mean Q(s, pi(s)) + mean (pi(s) - a)^2``; ``alpha`` 0.5 as the reference
+    scripts (TD3+BC's own default is 2.5).
+    """
+
+    critic_hidden: tuple[int, ...] = (1024, 1024)
+    actor_hidden: tuple[int, ...] = (1024, 1024)
+    num_critics: int = 2
+    layer_norm: bool = True  # LayerNorm after each hidden Dense of the critics
+    discount: float = 0.99
+    tau: float = 0.005  # Polyak rate of the target networks
+    policy_noise: float = 0.2  # std of the target policy smoothing noise
+    noise_clip: float = 0.5
+    policy_delay: int = 2  # actor and targets update every policy_delay critic steps
+    alpha: float = 0.5
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    adam_eps: float = 1e-7
+    batch_size: int = 1024
+    image_batch_size: int = 256
+    conv_layers: ConvLayers = NATURE_TORSO
+    conv_impl: ConvImpl = "auto"
+    compute_dtype: ComputeDtype = "bfloat16"  # as LAEOConfig.compute_dtype
+    steps: int = 500_000
+    steps_per_call: int = 10
+    num_success_examples: int | None = 200  # as LAEOConfig (the oracle ignores them)
+    normalize_obs: bool = True  # as LAEOConfig.normalize_obs
+
+    def __post_init__(self) -> None:
+        self._normalise()
+        if self.num_critics < 1 or self.policy_delay < 1:
+            raise ValueError("num_critics and policy_delay must be >= 1")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+
+
+#: Network sizes of the ``small`` preset of TD3+BC (and of ORIL and PURL, which add theirs).
+SMALL_NETWORKS: dict[str, Any] = {"critic_hidden": (256, 256), "actor_hidden": (256, 256)}
+#: The oracle's named presets (see :func:`make_presets`).
+PRESETS: dict[str, TD3BCConfig] = make_presets(TD3BCConfig, SMALL_NETWORKS)
+
+
+# ----------------------------------------------------------------------------- reward parts
+Params = dict[str, Any]
+Metrics = dict[str, jax.Array]
+
+
+class RewardModel:
+    """The reward part of a :class:`TD3BCAgent`: its own parameters, the reward and a step.
+
+    Its ``params``/``opt_state`` entries live in the agent's :class:`TrainState` dicts next to
+    the critic's and actor's (so a checkpoint holds them); every method receives the full dicts.
+    """
+
+    #: Whether it reads the oracle success flags (the device data must then carry them).
+    needs_success: ClassVar[bool] = False
+
+    def init(self, key: jax.Array) -> tuple[Params, Params]:
+        """Extra ``(params, opt_state)`` entries (none by default)."""
+        return {}, {}
+
+    def reward(self, params: Params, batch: Transitions) -> jax.Array:  # pragma: no cover
+        """``(B,)`` reward of each transition used in the TD target."""
+        raise NotImplementedError
+
+    def update(
+        self,
+        params: Params,
+        opt_state: Params,
+        batch: Transitions,
+        data: DeviceData,
+        key: jax.Array,
+    ) -> tuple[Params, Params, Metrics]:
+        """One training step: updated ``(params, opt_state)`` entries and metrics (none by
+        default: a fixed reward)."""
+        return {}, {}, {}
+
+
+class OracleReward(RewardModel):
+    """r = success(s'): the dataset's ORACLE success flag of the next state (an upper bound)."""
+
+    needs_success: ClassVar[bool] = True
+
+    def reward(self, params: Params, batch: Transitions) -> jax.Array:
+        if batch.next_success is None:
+            raise ValueError("td3bc_oracle needs device data built with with_success=True")
+        return batch.next_success.astype(jnp.float32)
+
+
+#: ``(positive logits, negative logits) -> scalar`` loss of a success classifier.
+ClassifierLoss = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+class ClassifierReward(RewardModel):
+    """A success classifier D(s) = sigmoid(MLP(s)) trained jointly with TD3+BC.
+
+    Positives are success examples (drawn uniformly with replacement, B per step), negatives the
+    batch's next states s' (where the reward is evaluated). It trains in the same update step,
+    with its own Adam (lr ``reward_lr``), on ``loss(pos_logits, neg_logits)``; the TD target
+    uses its stop-gradient probability ``r = D(s')`` from the pre-update classifier. The oracle
+    success flag is never read (the device data of these methods does not carry it).
+    """
+
+    def __init__(self, config: Any, spec: DataSpec, loss: ClassifierLoss) -> None:
+        self.spec = spec
+        self.loss = loss
+        self.net = RewardClassifier(
+            hidden=config.reward_hidden,
+            conv_layers=config.conv_layers if spec.is_image else None,
+            conv_impl=config.conv_impl,
+            compute_dtype=config.compute_dtype,
+        )
+        self.opt = optax.adam(config.reward_lr, eps=config.adam_eps)
+
+    def logits(self, params: Params, obs: jax.Array) -> jax.Array:
+        """Classifier logits of observations (leading dims kept)."""
+        return self.net.apply(params["reward"], obs)
+
+    def init(self, key: jax.Array) -> tuple[Params, Params]:
+        p = self.net.init(key, dummy_obs(self.spec))
+        return {"reward": p}, {"reward": self.opt.init(p)}
+
+    def reward(self, params: Params, batch: Transitions) -> jax.Array:
+        return jax.nn.sigmoid(self.logits(params, batch.next_obs))
+
+    def update(
+        self,
+        params: Params,
+        opt_state: Params,
+        batch: Transitions,
+        data: DeviceData,
+        key: jax.Array,
+    ) -> tuple[Params, Params, Metrics]:
+        b = batch.next_obs.shape[0]
+        positives = data.examples[jax.random.randint(key, (b,), 0, data.examples.shape[0])]
+
+        def loss_fn(rp: Any) -> tuple[jax.Array, Metrics]:
+            pos = self.net.apply(rp, positives)
+            neg = self.net.apply(rp, batch.next_obs)
+            loss = self.loss(pos, neg)
+            return loss, {
+                "reward_loss": loss,
+                "reward_pos": jnp.mean(jax.nn.sigmoid(pos)),
+                "reward_neg": jnp.mean(jax.nn.sigmoid(neg)),
+            }
+
+        grads, metrics = jax.grad(loss_fn, has_aux=True)(params["reward"])
+        rp, ro = adam_step(self.opt, grads, opt_state["reward"], params["reward"])
+        return {"reward": rp}, {"reward": ro}, metrics
+
+
+# ----------------------------------------------------------------------------- agent
 class TD3BCAgent(AgentBase):
-    """TD3+BC with an abstract reward (subclasses implement :meth:`reward`)."""
+    """TD3+BC on the reward of its :class:`RewardModel` part (see module doc).
 
-    name: ClassVar[str] = "td3bc"
+    A method is a TD3BCAgent subclass that names itself and picks its config class and reward
+    part (:class:`TD3BCOracleAgent` below, ORIL and PURL in their files).
+    """
+
     config: TD3BCConfig
 
-    def __init__(self, config: TD3BCConfig, spec: DataSpec) -> None:
+    def __init__(self, config: TD3BCConfig, spec: DataSpec, reward_model: RewardModel) -> None:
         super().__init__(config, spec)
+        self.reward_model = reward_model
         conv = config.conv_layers if spec.is_image else None
         self.critic = QCritic(
             hidden=config.critic_hidden,
@@ -58,33 +244,13 @@ class TD3BCAgent(AgentBase):
         self.actor_opt = optax.adam(config.actor_lr, eps=config.adam_eps)
         self.batch_size = config.batch_for(spec.is_image)
 
-    # ----------------------------------------------------------------------------- reward hooks
-    def init_reward(self, key: jax.Array) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Extra ``(params, opt_state)`` entries of the reward model (none by default)."""
-        return {}, {}
-
-    def reward(self, params: dict[str, Any], batch: Transitions) -> jax.Array:
-        """``(B,)`` reward of each transition used in the TD target."""
-        raise NotImplementedError
-
-    def reward_update(
-        self,
-        params: dict[str, Any],
-        opt_state: dict[str, Any],
-        batch: Transitions,
-        data: DeviceData,
-        key: jax.Array,
-    ) -> tuple[dict[str, Any], dict[str, Any], dict[str, jax.Array]]:
-        """One step of the reward model: updated ``(params, opt_state)`` entries and metrics."""
-        return {}, {}, {}
-
     # ----------------------------------------------------------------------------- init
     def init(self, key: jax.Array) -> TrainState:
         k_c, k_a, k_r, k_rng = jax.random.split(key, 4)
         obs, act = dummy_obs(self.spec), dummy_action(self.spec)
         critic = self.critic.init(k_c, obs, act)
         actor = self.actor.init(k_a, obs)
-        r_params, r_opt = self.init_reward(k_r)
+        r_params, r_opt = self.reward_model.init(k_r)
         # Targets start equal to the online nets but as separate buffers (the state is donated).
         copy = jax.tree_util.tree_map(jnp.copy, (critic, actor))
         params = {
@@ -109,7 +275,7 @@ class TD3BCAgent(AgentBase):
     ) -> tuple[jax.Array, jax.Array]:
         """``(y, r)``: the stop-gradient TD target and the reward it used, both ``(B,)``."""
         cfg = self.config
-        r = jax.lax.stop_gradient(self.reward(params, batch))
+        r = jax.lax.stop_gradient(self.reward_model.reward(params, batch))
         a_next = self.actor.apply(params["target_actor"], batch.next_obs)
         noise = jnp.clip(
             cfg.policy_noise * jax.random.normal(key, a_next.shape), -cfg.noise_clip, cfg.noise_clip
@@ -151,7 +317,7 @@ class TD3BCAgent(AgentBase):
         # Reward and target from the pre-update parameters; the reward model trains in the
         # same step on its own loss.
         target, r = self.td_target(p, batch, k_noise)
-        r_params, r_opt, r_metrics = self.reward_update(p, o, batch, data, k_reward)
+        r_params, r_opt, r_metrics = self.reward_model.update(p, o, batch, data, k_reward)
         c_grads, c_metrics = jax.grad(self.critic_loss, has_aux=True)(p["critic"], batch, target)
         critic, c_opt = adam_step(self.critic_opt, c_grads, o["critic"], p["critic"])
 
@@ -206,9 +372,9 @@ class TD3BCOracleAgent(TD3BCAgent):
     """
 
     name: ClassVar[str] = "td3bc_oracle"
-    needs_success: ClassVar[bool] = True
+    config_class: ClassVar[type[TD3BCConfig]] = TD3BCConfig
+    presets: ClassVar[dict[str, TD3BCConfig]] = PRESETS
+    needs_success: ClassVar[bool] = OracleReward.needs_success
 
-    def reward(self, params: dict[str, Any], batch: Transitions) -> jax.Array:
-        if batch.next_success is None:
-            raise ValueError("td3bc_oracle needs device data built with with_success=True")
-        return batch.next_success.astype(jnp.float32)
+    def __init__(self, config: TD3BCConfig, spec: DataSpec) -> None:
+        super().__init__(config, spec, OracleReward())

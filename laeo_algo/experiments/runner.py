@@ -61,8 +61,8 @@ def run_fit(
     import laeo_data
     from laeo_algo.api import fit
     from laeo_algo.cem import CEMPolicy
-    from laeo_algo.config import config_to_dict, get_config
     from laeo_algo.evaluate import evaluate, make_env
+    from laeo_algo.registry import config_to_dict, get_config
 
     scale = SCALES[scale_name]
     dataset = laeo_data.load(_dataset_path(cell.dataset, data_root), quiet=True)

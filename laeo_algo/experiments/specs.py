@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from laeo_algo.cem import CEMConfig
+from laeo_algo.cem_config import CEMConfig
 
 
 @dataclass(frozen=True)
