@@ -104,16 +104,23 @@ def test_image_dataset_holds_the_same_episodes_as_its_state_dataset(build_small)
     np.testing.assert_array_equal(frame, image.train.images[row])
 
 
-def test_same_recipe_and_seed_give_identical_content(tmp_path):
+@pytest.fixture(scope="module")
+def tiny_build(tmp_path_factory):
+    """TINY built once in one process (workers=1): the reference the other TINY builds equal."""
+    root = tmp_path_factory.mktemp("tiny-reference")
+    return recipes.build(recipes.parse_recipe(TINY), root=root, progress=False, workers=1)
+
+
+def test_same_recipe_and_seed_give_identical_content(tmp_path, tiny_build):
     recipe = recipes.parse_recipe(TINY)
-    a = recipes.build(recipe, root=tmp_path / "a", progress=False, workers=1)
+    a = tiny_build
     b = recipes.build(recipe, root=tmp_path / "b", progress=False, workers=2)
     assert content_hash(a) == content_hash(b)
     other = recipes.build(replace(recipe, seed=6), root=tmp_path / "c", progress=False)
     assert content_hash(other) != content_hash(a)
 
 
-def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch):
+def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch, tiny_build):
     recipe = recipes.parse_recipe(TINY)
     real = collect.run_job
     calls = []
@@ -136,8 +143,7 @@ def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch):
     calls.clear()
     path = recipes.build(recipe, root=tmp_path, progress=False, workers=1)
     assert calls == [(2, 4), (4, 6)]  # the finished shard was reused
-    clean = recipes.build(recipe, root=tmp_path / "clean", progress=False, workers=1)
-    assert content_hash(path) == content_hash(clean)
+    assert content_hash(path) == content_hash(tiny_build)  # equal to an uninterrupted build
     assert not (tmp_path / ".shards" / recipe.file_name).exists()  # cleaned up after success
 
 
@@ -146,11 +152,12 @@ def _build_in_process(args):
     return str(recipes.build(recipes.parse_recipe(raw), root=root, progress=False, workers=1))
 
 
-def test_two_builds_of_one_name_at_once_do_not_collide(tmp_path):
+def test_two_builds_of_one_name_at_once_do_not_collide(tmp_path, tiny_build):
     with mp.get_context("spawn").Pool(2) as pool:
         paths = pool.map(_build_in_process, [(TINY, str(tmp_path))] * 2)
     assert paths[0] == paths[1]
     laeo_data.verify(paths[0])
+    assert content_hash(paths[0]) == content_hash(tiny_build)
 
 
 def test_a_strict_build_outside_its_band_is_not_written(tmp_path):
