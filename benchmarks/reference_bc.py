@@ -36,7 +36,7 @@ def measure_bc(
     from laeo_algo.evaluate import evaluate, make_env
 
     recipe = recipes.get_recipe(name)
-    dataset = laeo_data.load(name)
+    dataset = laeo_data.load(name, quiet=True)
     rates = []
     started = time.time()
     for seed in seeds:
@@ -54,6 +54,8 @@ def measure_bc(
     se = float(np.std(rates, ddof=1) / np.sqrt(len(rates))) if len(rates) > 1 else None
     return {
         "name": name,
+        "version": recipe.version,
+        "dataset_sha256": dataset.metadata.get("content_sha256"),
         "bc_rates": rates,
         "bc_mean": mean,
         "bc_se": se,
@@ -82,6 +84,7 @@ def main() -> None:
             name, preset=args.preset, steps=args.steps, seeds=args.seeds, episodes=args.episodes
         )
         rows.append(row)
+        _save(row)  # as each dataset finishes: a long run can stop at any time
         if args.write:
             _record(name, row)
     print("| dataset | BC mean ± s.e. | per seed | data | s |")
@@ -94,14 +97,22 @@ def main() -> None:
             f"{', '.join(f'{x:.0%}' for x in r['bc_rates'])} | "
             f"{'—' if data is None else f'{data:.1%}'} | {r['seconds']} |"
         )
+
+
+def _save(row: dict) -> None:
+    """Merge one dataset's row into the results file (rows of other datasets are kept)."""
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(rows, indent=2) + "\n")
+    rows = json.loads(RESULTS.read_text()) if RESULTS.exists() else []
+    rows = [r for r in rows if r["name"] != row["name"]] + [row]
+    tmp = RESULTS.with_suffix(".tmp")
+    tmp.write_text(json.dumps(sorted(rows, key=lambda r: r["name"]), indent=2) + "\n")
+    tmp.replace(RESULTS)
 
 
 def _record(name: str, row: dict) -> None:
     if name.endswith(recipes.SMALL_SUFFIX):
         raise SystemExit(f"{name}: record BC for the paper-size dataset, not a _small variant")
-    path = recipes.recipe_file(name)
+    path = recipes.recipe_file(name, row["version"])
     raw = json.loads(path.read_text())
     if not raw.get("reference_scores"):
         raise SystemExit(f"{name}: measure random/expert first (benchmarks/reference_scores.py)")

@@ -15,7 +15,8 @@ scripted expert's motion command with errors that are the same in every one of i
 The directions of the offsets are drawn once, from ``checkpoint_seed``: the bias directions of
 the checkpoints share a common component (``direction_persistence``: one training run tends to
 err the same way as it improves), the detour directions are independent. ``error_scale``
-multiplies every offset and gain error; it is the only quantity calibrated to a tier's band.
+multiplies every offset and raises every gain to its power (``gain ** error_scale`` stays
+positive); it is the only quantity calibrated to a tier's band.
 On top, each episode draws zero-mean noise levels as v1 does (``gaussian_std``,
 ``random_action_prob``, ``noise_correlation``), from the episode's own stream.
 
@@ -28,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -155,10 +157,14 @@ class BehaviourModel:
 
     def checkpoint_params(self) -> np.ndarray:
         """(K, P - 3) the fixed columns of each checkpoint's ``policy_params``."""
+        return self._checkpoint_params.copy()
+
+    @cached_property
+    def _checkpoint_params(self) -> np.ndarray:
         bias_dir, detour_dir = self.directions()
         rows = []
         for i, c in enumerate(self.checkpoints):
-            gain = 1.0 + self.error_scale * (c.gain - 1.0)
+            gain = c.gain**self.error_scale  # stays positive, whatever the scale
             stop = -1.0 if c.stop_step is None else float(c.stop_step)
             rows.append(
                 [
@@ -173,6 +179,11 @@ class BehaviourModel:
         return np.asarray(rows, dtype=np.float64)
 
     def shares(self) -> np.ndarray:
+        """Each checkpoint's probability of being an episode's."""
+        return self._shares.copy()
+
+    @cached_property
+    def _shares(self) -> np.ndarray:
         weights = np.array([c.share for c in self.checkpoints], dtype=np.float64)
         return weights / weights.sum()
 
@@ -199,11 +210,11 @@ class BehaviourModel:
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         """One episode's ``policy_params`` (:attr:`param_names`): its noise levels, then its
         checkpoint's fixed parameters."""
-        which = int(np.searchsorted(np.cumsum(self.shares()), rng.random(), side="right"))
+        which = int(np.searchsorted(np.cumsum(self._shares), rng.random(), side="right"))
         which = min(which, len(self.checkpoints) - 1)
         ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
         noise = np.array([rng.uniform(lo, hi) for lo, hi in ranges], dtype=np.float64)
-        return np.concatenate([noise, self.checkpoint_params()[which]])
+        return np.concatenate([noise, self._checkpoint_params[which]])
 
 
 def _checkpoint_transform(

@@ -38,6 +38,8 @@ if TYPE_CHECKING:
 #: Episodes whose parameters are scanned to choose the fingerprinted ones. Every ``_small``
 #: variant of the paper-size recipes has at least this many, so both share one fingerprint.
 SCAN_EPISODES = 100
+#: v2 recipes also hash the parameters this many episodes draw (no rollouts: cheap).
+DRAW_EPISODES = 4000
 #: A parameter with at most this many distinct values is treated as a mixture component.
 MAX_COMPONENTS = 16
 #: Success-example rollouts of the noise-free expert included when the pool comes from them
@@ -79,6 +81,7 @@ class FingerprintCheck:
     actual: str
     episodes: tuple[int, ...]
     expert_rollouts: int
+    version: int = 1
 
     @property
     def recorded(self) -> bool:
@@ -101,7 +104,7 @@ class FingerprintCheck:
         from laeo_data.recipes import recipe_file
 
         return FingerprintMismatchError(
-            f"{self.name}: its seeded stream changed: episodes {list(self.episodes)}"
+            f"{self.name} v{self.version}: its seeded stream changed: episodes {list(self.episodes)}"
             + (f" and {self.expert_rollouts} expert rollouts" if self.expert_rollouts else "")
             + f" hash to {self.actual}, the recipe records {self.expected}. Something that "
             "decides the bytes (an env, a scripted expert, the noise model, the collection "
@@ -109,7 +112,7 @@ class FingerprintCheck:
             + (version_differences() or "versions match the pins")
             + ") moved a frozen stream. Do not just overwrite the fingerprint: restore the old "
             "behaviour, or recalibrate deliberately: bump 'version' in "
-            f"{recipe_file(self.name)}, rebuild and re-measure its success rate "
+            f"{recipe_file(self.name, self.version)}, rebuild and re-measure its success rate "
             "(`laeo-data build NAME --force`), then `python -m laeo_data.fingerprint record NAME`."
         )
 
@@ -140,7 +143,7 @@ def _stream_recipe(recipe: Recipe) -> Recipe:
 
     if recipe.kind != "render":
         return recipe
-    source = recipes._render_source(recipe)
+    source = recipes.render_source(recipe)
     return replace(source, episodes=recipe.episodes or source.episodes)
 
 
@@ -270,9 +273,36 @@ def clear_cache() -> None:
     _rebuild_digest.cache_clear()
 
 
+def draws_digest(recipe: Recipe) -> str | None:
+    """sha256 of the policy parameters the first :data:`DRAW_EPISODES` episodes draw, for a
+    v2 (behaviour model) recipe; ``None`` for v1, whose frozen fingerprints predate it.
+
+    A checkpoint's share decides which checkpoint an episode rolls out; a small change of a
+    share moves a few episodes only, maybe none of the fingerprinted ones. Drawing the
+    parameters costs no rollout, so the fingerprint covers all those episodes' draws."""
+    stream = _stream_recipe(recipe)
+    if not stream.behaviour:
+        return None
+    return _draws_digest(
+        json.dumps([stream.noise, stream.behaviour], sort_keys=True),
+        stream.seed,
+        min(stream.episodes, DRAW_EPISODES),
+    )
+
+
+@lru_cache(maxsize=64)
+def _draws_digest(model_json: str, seed: int, scan: int) -> str:
+    model = collect.policy_model(*json.loads(model_json))
+    draws = [model.draw(collect.episode_streams(seed, i)[1]) for i in range(scan)]
+    return hashlib.sha256(np.ascontiguousarray(draws, dtype="<f8").tobytes()).hexdigest()
+
+
 def _check(recipe: Recipe, indices: tuple[int, ...], n_expert: int, actual: str):
+    draws = draws_digest(recipe)
+    if draws is not None:
+        actual = hashlib.sha256(f"{actual}\ndraws {draws}\n".encode()).hexdigest()
     expected = (recipe.fingerprint or {}).get("sha256")
-    return FingerprintCheck(recipe.name, expected, actual, indices, n_expert)
+    return FingerprintCheck(recipe.name, expected, actual, indices, n_expert, recipe.version)
 
 
 def installed_versions() -> dict[str, str]:

@@ -107,7 +107,7 @@ class Recipe:
     def total_episodes(self) -> int:
         """Episodes a build holds (train + val); a render recipe's default is its source's."""
         if self.kind == "render" and not self.episodes:
-            return _render_source(self).episodes
+            return render_source(self).episodes
         return self.episodes
 
     @property
@@ -116,7 +116,7 @@ class Recipe:
         source's episodes has the source's)."""
         if self.measured_success_rate is not None or self.kind != "render":
             return self.measured_success_rate
-        source = _render_source(self)
+        source = render_source(self)
         return source.measured_success_rate if self.total_episodes == source.episodes else None
 
     @property
@@ -481,15 +481,20 @@ def _expert_examples(recipe: Recipe, spec: SuccessExampleSpec, runner: _Runner):
     return examples, flat
 
 
-def _render_source(recipe: Recipe) -> Recipe:
-    """The collect recipe a render recipe re-renders (inline dict or a recipe name)."""
+def render_source(recipe: Recipe) -> Recipe:
+    """The collect recipe a render recipe re-renders: an inline dict, ``name-vN``, or a name,
+    which means that recipe's version equal to the render recipe's own (image v2 renders the
+    v2 state stream), so an older image version keeps rendering its own stream."""
     src = recipe.render_from
-    return parse_recipe(src) if isinstance(src, dict) else get_recipe(str(src))
+    if isinstance(src, dict):
+        return parse_recipe(src)
+    name, version = paths.parse_name(str(src))
+    return get_recipe(name, version if version is not None else recipe.version)
 
 
 def _build_render(recipe: Recipe, runner: _Runner):
     """Collect the source recipe's episodes (a prefix of the same seeded stream) and render them."""
-    source = _render_source(recipe)
+    source = render_source(recipe)
     if source.kind != "collect":
         raise ValueError(f"{recipe.name}: render_from must name a 'collect' recipe")
     episodes = recipe.episodes or source.episodes
@@ -563,12 +568,13 @@ _MEASUREMENT_FIELDS = (
 
 def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:
     """What finished shards depend on: the recipe, a render's source recipe, the package."""
+
     def fields(r: Recipe) -> dict[str, Any]:
         return {
             f: getattr(r, f) for f in Recipe.__dataclass_fields__ if f not in _MEASUREMENT_FIELDS
         }
 
-    source = fields(_render_source(recipe)) if recipe.kind == "render" else None
+    source = fields(render_source(recipe)) if recipe.kind == "render" else None
     return {"recipe": fields(recipe), "source": source, "laeo_data": __version__}
 
 

@@ -97,7 +97,7 @@ def test_evaluation_seeds_are_disjoint_from_every_dataset_reset_seed() -> None:
     for name in recipes.known_names():
         r = recipes.get_recipe(name)
         if r.kind == "render":
-            src = recipes._render_source(r)
+            src = recipes.render_source(r)
             n = r.episodes or src.episodes
             streams[src.seed] = max(streams.get(src.seed, 0), n)
             continue

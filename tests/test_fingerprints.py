@@ -32,28 +32,26 @@ def test_every_named_recipe_rebuilds_its_fingerprint(name):
         raise check.error()
 
 
-def _noise_ranges(recipe: recipes.Recipe) -> dict[int, tuple[float, float]]:
-    spec = collect.NoiseSchedule.from_dict(recipe.noise)
-    ranges = (spec.gaussian_std, spec.random_action_prob, spec.noise_correlation, spec.action_bias)
-    return {i: r for i, r in enumerate(ranges) if r[1] > r[0]}
-
-
-@pytest.mark.parametrize("name", [n for n in NAMES if recipes.get_recipe(n).kind == "collect"])
+@pytest.mark.parametrize("name", sorted(n for n, r in ALL.items() if r.kind == "collect"))
 def test_fingerprinted_episodes_cover_both_ends_of_every_noise_range(name):
-    recipe = recipes.get_recipe(name)
+    recipe = ALL[name]
     chosen = fingerprint.choose_episodes(recipe)
     assert 0 in chosen
     # (episodes, parameters), drawn as the build draws them
     params = np.stack([recipe_noise_draw(recipe, i) for i in chosen])
-    for column, (lo, hi) in _noise_ranges(recipe).items():
+    for column, (lo, hi) in recipes.policy_model(recipe).continuous_ranges().items():
         span = hi - lo
         assert params[:, column].min() - lo < 0.05 * span, (name, column)
         assert hi - params[:, column].max() < 0.05 * span, (name, column)
+    model = recipes.policy_model(recipe)
+    if "checkpoint" in model.param_names:  # v2: one episode of every emulated checkpoint
+        column = model.param_names.index("checkpoint")
+        assert set(params[:, column]) == set(range(len(model.checkpoints))), name
 
 
 def recipe_noise_draw(recipe: recipes.Recipe, index: int) -> np.ndarray:
     _, rng = collect.episode_streams(recipe.seed, index)
-    return collect.NoiseSchedule.from_dict(recipe.noise).draw(rng)
+    return recipes.policy_model(recipe).draw(rng)
 
 
 def test_a_mixture_component_parameter_gets_one_episode_per_component():
@@ -73,18 +71,35 @@ def _altered(name: str, change) -> recipes.Recipe:
 
 
 def test_a_noise_parameter_moved_by_one_step_fails_the_fingerprint():
-    original = recipes.get_recipe("fetch_push_medium")
+    original = recipes.get_recipe("fetch_push_medium", 1)
     assert fingerprint.rebuild(original).matches
 
     def one_step(raw):  # the recipe's ranges have two decimals: one step is 0.01
         raw["noise"]["gaussian_std"][1] = round(raw["noise"]["gaussian_std"][1] + 0.01, 2)
 
-    altered = _altered("fetch_push_medium", one_step)
+    altered = _altered("fetch_push_medium-v1", one_step)
     check = fingerprint.rebuild(altered)
     assert not check.matches
     message = str(check.error())
-    assert "fetch_push_medium" in message
-    assert "bump 'version'" in message and "fetch_push_medium.json" in message
+    assert "fetch_push_medium v1" in message
+    assert "bump 'version'" in message and "v1/fetch_push_medium.json" in message
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda b: b.update(error_scale=round(b["error_scale"] + 0.01, 2)),
+        lambda b: b["checkpoints"][2].update(share=round(b["checkpoints"][2]["share"] + 0.01, 2)),
+        lambda b: b["checkpoints"][4].update(bias=round(b["checkpoints"][4]["bias"] + 0.01, 2)),
+        lambda b: b.update(gaussian_std=[0, round(b["gaussian_std"][1] + 0.01, 2)]),
+    ],
+    ids=["error_scale", "checkpoint_share", "checkpoint_bias", "noise_range"],
+)
+def test_a_behaviour_parameter_moved_by_one_step_fails_the_fingerprint(change):
+    assert fingerprint.rebuild(recipes.get_recipe("fetch_push_medium")).matches
+    altered = _altered("fetch_push_medium", lambda raw: change(raw["behaviour"]))
+    check = fingerprint.rebuild(altered)
+    assert not check.matches and "fetch_push_medium v2" in str(check.error())
 
 
 def test_an_expert_gain_moved_by_one_step_fails_the_fingerprint(monkeypatch):
@@ -96,7 +111,7 @@ def test_an_expert_gain_moved_by_one_step_fails_the_fingerprint(monkeypatch):
     finally:
         fingerprint.clear_cache()  # later tests must not see the patched expert's digest
     assert not check.matches
-    assert "fetch_push_hard: its seeded stream changed" in str(check.error())
+    assert "fetch_push_hard v2: its seeded stream changed" in str(check.error())
 
 
 def test_a_strict_build_of_a_moved_stream_fails_and_a_plain_one_warns(tmp_path):
@@ -106,7 +121,7 @@ def test_a_strict_build_of_a_moved_stream_fails_and_a_plain_one_warns(tmp_path):
         )
         raw["episodes"] = 100  # the fingerprint's episodes are among the first 100
 
-    altered = _altered("fetch_reach_medium", one_step)
+    altered = _altered("fetch_reach_medium-v1", one_step)
     with pytest.raises(fingerprint.FingerprintMismatchError, match="fetch_reach_medium"):
         recipes.build(altered, root=tmp_path / "strict", progress=False, workers=1, strict=True)
     assert not (tmp_path / "strict" / altered.file_name).exists()
