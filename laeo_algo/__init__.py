@@ -16,52 +16,56 @@ from typing import Any
 from laeo_algo.errors import CheckpointError, LaeoAlgoError, RunError
 from laeo_algo.evaluate import EvalResult, SeedSummary, evaluate
 
+#: Lazily loaded public name -> the module that defines it.
 _LAZY: dict[str, str] = {
-    **dict.fromkeys(("Agent", "fit", "load_agent"), "api"),
-    **dict.fromkeys(("AGENTS", "METHODS", "METHOD_PRESETS", "PRESETS", "get_config"), "registry"),
-    **dict.fromkeys(("AgentBase", "DataSpec", "TrainState"), "base"),
-    **dict.fromkeys(("LAEOAgent", "LAEOConfig"), "laeo"),
-    "GCRLConfig": "gcrl",
-    "BCConfig": "bc",
-    "TD3BCConfig": "td3bc",
-    "ORILConfig": "oril",
-    "PURLConfig": "purl",
-    **dict.fromkeys(("CEMConfig", "CEMPolicy"), "cem"),
-    "NonFiniteLossError": "train",
+    **dict.fromkeys(("Agent", "fit", "load_agent"), "laeo_algo.api"),
+    **dict.fromkeys(
+        ("AGENTS", "METHODS", "METHOD_PRESETS", "PRESETS", "get_config"), "laeo_algo.registry"
+    ),
+    **dict.fromkeys(("AgentBase", "DataSpec", "TrainState"), "laeo_algo.agents.base"),
+    **dict.fromkeys(("LAEOAgent", "LAEOConfig"), "laeo_algo.agents.laeo"),
+    "GCRLConfig": "laeo_algo.agents.gcrl",
+    "BCConfig": "laeo_algo.agents.bc",
+    "TD3BCConfig": "laeo_algo.agents.td3bc",
+    "ORILConfig": "laeo_algo.agents.oril",
+    "PURLConfig": "laeo_algo.agents.purl",
+    **dict.fromkeys(("CEMConfig", "CEMPolicy"), "laeo_algo.cem"),
+    "NonFiniteLossError": "laeo_algo.train",
 }
 
 
-def _module(key: str) -> Any:
-    # Plain imports (no importlib), one per module, so the import graph stays visible.
-    if key == "api":
+def _load(module: str) -> Any:
+    # Plain import statements (no importlib), so the import graph stays visible to tools.
+    if module == "laeo_algo.api":
         import laeo_algo.api as m
-    elif key == "registry":
+    elif module == "laeo_algo.registry":
         import laeo_algo.registry as m
-    elif key == "base":
+    elif module == "laeo_algo.agents.base":
         import laeo_algo.agents.base as m
-    elif key == "laeo":
+    elif module == "laeo_algo.agents.laeo":
         import laeo_algo.agents.laeo as m
-    elif key == "gcrl":
+    elif module == "laeo_algo.agents.gcrl":
         import laeo_algo.agents.gcrl as m
-    elif key == "bc":
+    elif module == "laeo_algo.agents.bc":
         import laeo_algo.agents.bc as m
-    elif key == "td3bc":
+    elif module == "laeo_algo.agents.td3bc":
         import laeo_algo.agents.td3bc as m
-    elif key == "oril":
+    elif module == "laeo_algo.agents.oril":
         import laeo_algo.agents.oril as m
-    elif key == "purl":
+    elif module == "laeo_algo.agents.purl":
         import laeo_algo.agents.purl as m
-    elif key == "cem":
+    elif module == "laeo_algo.cem":
         import laeo_algo.cem as m
     else:
         import laeo_algo.train as m
+    assert m.__name__ == module, (m.__name__, module)
     return m
 
 
 def __getattr__(name: str) -> Any:
     if name not in _LAZY:
         raise AttributeError(f"module 'laeo_algo' has no attribute {name!r}")
-    value = getattr(_module(_LAZY[name]), name)
+    value = getattr(_load(_LAZY[name]), name)
     globals()[name] = value  # later lookups skip __getattr__
     return value
 

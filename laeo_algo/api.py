@@ -20,13 +20,14 @@ from laeo_algo.agents.base import (
     TrainState,
     config_to_dict,
     device_data,
+    run_steps,
 )
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
 from laeo_algo.errors import RunError
 from laeo_algo.evaluate import EvalResult, evaluate
 from laeo_algo.normalization import ObsNormalizer
 from laeo_algo.registry import agent_class, config_from_meta, get_config
-from laeo_algo.train import TrainLog, run_steps, train_loop
+from laeo_algo.train import TrainLog, train_loop
 
 
 @partial(jax.jit, static_argnums=0)

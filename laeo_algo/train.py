@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from laeo_algo.agents.base import AgentBase, DeviceData, TrainState
+from laeo_algo.agents.base import AgentBase, DeviceData, TrainState, run_steps
 from laeo_algo.checkpoint import save_checkpoint
 
 
@@ -29,22 +28,6 @@ class TrainLog:
     metrics: list[dict[str, float]] = field(default_factory=list)
     evals: list[dict[str, Any]] = field(default_factory=list)
     steps_per_second: float = float("nan")
-
-
-@partial(jax.jit, static_argnums=(0, 3), donate_argnums=(1,))
-def run_steps(
-    agent: AgentBase, state: TrainState, data: DeviceData, n: int
-) -> tuple[TrainState, dict[str, jax.Array]]:
-    """``n`` gradient steps in one jitted call (``lax.scan``); metrics stacked per step.
-
-    ``data`` is an argument, not a closure constant, so the dataset is not baked into the
-    program; ``state`` is donated so parameters are updated in place.
-    """
-
-    def body(s: TrainState, _: None) -> tuple[TrainState, dict[str, jax.Array]]:
-        return agent.update(s, data)
-
-    return jax.lax.scan(body, state, None, length=n)
 
 
 def _crossed(prev: int, now: int, every: int) -> bool:

@@ -20,9 +20,9 @@ hashable/static under ``jit`` and exposes pure functions over a :class:`TrainSta
 * ``needs_success`` (class flag): whether the device data must carry the ORACLE success flags
   (only the ``td3bc_oracle`` upper bound sets it; every other agent trains without them).
 
-The generic loop in :mod:`laeo_algo.train` scans ``update`` over several steps per jitted call,
-shows progress, evaluates, checkpoints and stops on non-finite losses; it knows nothing else
-about the agent.
+:func:`run_steps` is the jitted program: ``update`` scanned over several steps per call. The
+generic loop in :mod:`laeo_algo.train` calls it, shows progress, evaluates, checkpoints and
+stops on non-finite losses; it knows nothing else about the agent.
 
 Device data and the hindsight law. The whole split lives on the device as flat arrays (the
 ``laeo_data`` layout); a batch is drawn with ``jax.random`` inside the jitted update, so
@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import flax.struct
@@ -240,6 +241,22 @@ def adam_step(
 def soft_update(target: Any, online: Any, tau: float) -> Any:
     """Polyak averaging ``target <- (1 - tau) target + tau online``."""
     return jax.tree_util.tree_map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+@partial(jax.jit, static_argnums=(0, 3), donate_argnums=(1,))
+def run_steps(
+    agent: AgentBase, state: TrainState, data: DeviceData, n: int
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """``n`` gradient steps in one jitted call (``lax.scan``); metrics stacked per step.
+
+    ``data`` is an argument, not a closure constant, so the dataset is not baked into the
+    program; ``state`` is donated so parameters are updated in place.
+    """
+
+    def body(s: TrainState, _: None) -> tuple[TrainState, dict[str, jax.Array]]:
+        return agent.update(s, data)
+
+    return jax.lax.scan(body, state, None, length=n)
 
 
 # ================================================================================ device data
