@@ -123,7 +123,9 @@ def test_a_corrupt_results_file_gets_a_clear_error(tmp_path):
 
 @pytest.mark.slow
 def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, monkeypatch):
-    paths = run_experiments(None, "tiny", tmp_path, data_root=built_root, progress=False)
+    # Two worker processes (one per core; the runs are compile-bound and single-threaded); the
+    # in-process path (jobs=1) runs below, on the resume and on the interrupted forced rerun.
+    paths = run_experiments(None, "tiny", tmp_path, jobs=2, data_root=built_root, progress=False)
     assert set(paths) == set(EXPERIMENTS)
     for name, path in paths.items():
         payload = json.loads(path.read_text())
@@ -190,3 +192,23 @@ def test_cli_reproduce_report_renders_existing_results(tmp_path, capsys):
     # no results yet: one error line naming the command to run, exit status 1
     assert main(["reproduce-report", "--scale", "tiny", "--out", str(tmp_path)]) == 1
     assert "laeo reproduce all --scale tiny" in capsys.readouterr().err
+
+
+def test_specs_take_dataset_facts_from_the_recipes_and_reject_unknown_policies():
+    from laeo_algo.experiments.specs import POLICY_KINDS, EvalTarget, is_image_dataset
+    from laeo_data.recipes import get_recipe
+
+    size = EXPERIMENTS["dataset_size"]
+    for scale in ("cpu", "paper"):
+        xs = size.x_values(SCALES[scale])
+        # 10x the data means more episodes at every scale (the plot's x axis is monotone).
+        assert xs["0.1x"] < xs["1x"] < xs["10x"], xs
+        for cell in size.cells(SCALES[scale]):
+            assert is_image_dataset(cell.dataset)
+            assert cell.steps(SCALES[scale]) == SCALES[scale].image_steps
+        pool = get_recipe("fetch_push_image_medium").success_examples.pool
+        assert EXPERIMENTS["success_examples"].x_values(SCALES[scale])["all"] == pool
+    assert not is_image_dataset("fetch_push_medium_small")
+    assert set(POLICY_KINDS) == set(runner_mod.POLICY_BUILDERS)
+    with pytest.raises(ValueError, match="unknown evaluation policy 'mpc'"):
+        EvalTarget("x", policy="mpc")

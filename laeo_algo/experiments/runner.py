@@ -18,7 +18,7 @@ import numpy as np
 
 from laeo_algo.checkpoint import write_atomic
 from laeo_algo.experiments.report import read_payloads
-from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Cell, EvalTarget, Scale
+from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Cell, EvalTarget, Scale, policy_kind
 from laeo_algo.parallel import imap_parallel
 
 FORMAT_VERSION = 1
@@ -52,6 +52,35 @@ def _dataset_path(name: str, data_root: str | None, progress: bool = False) -> P
     return recipes.build(name, root=data_root, progress=progress)
 
 
+def _agent_policy(
+    agent: Any, env: Any, target: EvalTarget, cell: Cell, scale: Scale, data_root: str | None
+) -> Any:
+    return agent
+
+
+def _cem_policy(
+    agent: Any, env: Any, target: EvalTarget, cell: Cell, scale: Scale, data_root: str | None
+) -> Any:
+    import laeo_data
+    from laeo_algo.cem import CEMPolicy
+
+    examples = laeo_data.load(
+        _dataset_path(target.example_dataset or "", data_root), quiet=True
+    ).success_examples.observations
+    example = examples[cell.seed % len(examples)]
+    return CEMPolicy.from_agent(agent, example, scale.cem, seed=cell.seed)
+
+
+def _random_policy(
+    agent: Any, env: Any, target: EvalTarget, cell: Cell, scale: Scale, data_root: str | None
+) -> Any:
+    return RandomPolicy(env.action_space, cell.seed)
+
+
+#: How the runner builds the policy of each ``specs.POLICY_KINDS`` kind.
+POLICY_BUILDERS = {"agent": _agent_policy, "cem": _cem_policy, "random": _random_policy}
+
+
 def run_fit(
     cell: Cell, targets: tuple[EvalTarget, ...], scale_name: str, data_root: str | None
 ) -> list[dict[str, Any]]:
@@ -60,7 +89,6 @@ def run_fit(
 
     import laeo_data
     from laeo_algo.api import fit
-    from laeo_algo.cem import CEMPolicy
     from laeo_algo.evaluate import evaluate, make_env
     from laeo_algo.registry import config_to_dict, get_config
 
@@ -92,18 +120,8 @@ def run_fit(
         else:
             env_id, env_kwargs = target.env_id, dict(target.env_kwargs)
             env = make_env(env_id, **env_kwargs)
-        if target.policy == "agent":
-            policy: Any = agent
-        elif target.policy == "cem":
-            examples = laeo_data.load(
-                _dataset_path(target.example_dataset or "", data_root), quiet=True
-            ).success_examples.observations
-            example = examples[cell.seed % len(examples)]
-            policy = CEMPolicy.from_agent(agent, example, scale.cem, seed=cell.seed)
-        elif target.policy == "random":
-            policy = RandomPolicy(env.action_space, cell.seed)
-        else:
-            raise ValueError(f"unknown evaluation policy {target.policy!r}")
+        kind = policy_kind(target.policy)
+        policy = POLICY_BUILDERS[target.policy](agent, env, target, cell, scale, data_root)
         try:
             result = evaluate(
                 policy,
@@ -122,7 +140,7 @@ def run_fit(
                 # Which build of the dataset: a rebuild by other code gives another hash.
                 "dataset_sha256": dataset.metadata.get("content_sha256"),
                 "trained_method": cell.method,
-                "method": cell.method if target.policy == "agent" else target.policy,
+                "method": cell.method if kind.is_trained_agent else target.policy,
                 "seed": cell.seed,
                 "num_success_examples": cell.num_success_examples,
                 "eval": target.label,

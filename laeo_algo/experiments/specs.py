@@ -8,6 +8,10 @@ study and the 1x point of the size study); the runner trains each distinct cell 
 Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (what a 2-core CPU machine runs in
 about an hour: small presets, the ``_small`` datasets, 3 seeds) and ``paper`` (the
 paper's datasets and presets, 5 seeds, 8 for the multitask study; for a GPU machine).
+
+Facts about the datasets (which are images, how many episodes, how many success examples) come
+from their recipes (``laeo_data.recipes.get_recipe``); how each kind of evaluation policy runs
+comes from :data:`POLICY_KINDS`.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from laeo_algo.cem_config import CEMConfig
+from laeo_data.recipes import get_recipe
 
 
 @dataclass(frozen=True)
@@ -44,11 +49,12 @@ class Scale:
     description: str = ""
 
     def steps_for(self, dataset: str) -> int:
-        return self.image_steps if _is_image(dataset) else self.state_steps
+        """Gradient steps of a run on ``dataset`` (a recipe name): image or state steps."""
+        return self.image_steps if is_image_dataset(dataset) else self.state_steps
 
     def episodes_for(self, policy: str) -> int:
         """Evaluation episodes per seed of an ``EvalTarget.policy`` (planners get fewer)."""
-        return self.eval_episodes if policy == "agent" else self.cem_episodes
+        return policy_kind(policy).episodes(self)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -112,12 +118,42 @@ SCALES: dict[str, Scale] = {
 
 
 @dataclass(frozen=True)
+class PolicyKind:
+    """How one kind of evaluation policy runs (see :data:`POLICY_KINDS`)."""
+
+    #: Plans over the trained critic: the cell's critic trains ``Scale.cem_critic_steps``.
+    plans: bool
+    #: Evaluation episodes per seed at a scale.
+    episodes: Callable[[Scale], int]
+    #: The policy is the trained agent itself: its records carry the trained method's name
+    #: (the others carry the policy's name).
+    is_trained_agent: bool = False
+
+
+#: ``EvalTarget.policy`` -> how it runs (the runner builds each kind's policy).
+POLICY_KINDS: dict[str, PolicyKind] = {
+    # The trained policy.
+    "agent": PolicyKind(plans=False, episodes=lambda s: s.eval_episodes, is_trained_agent=True),
+    # CEM over the trained critic towards one success example of ``example_dataset``.
+    "cem": PolicyKind(plans=True, episodes=lambda s: s.cem_episodes),
+    # Uniform random actions: the floor of the CEM study, on as many episodes as CEM.
+    "random": PolicyKind(plans=False, episodes=lambda s: s.cem_episodes),
+}
+
+
+def policy_kind(policy: str) -> PolicyKind:
+    """The :class:`PolicyKind` of an ``EvalTarget.policy``; an unknown name is a ``ValueError``."""
+    if policy not in POLICY_KINDS:
+        raise ValueError(f"unknown evaluation policy {policy!r}; known: {sorted(POLICY_KINDS)}")
+    return POLICY_KINDS[policy]
+
+
+@dataclass(frozen=True)
 class EvalTarget:
     """One evaluation of a trained cell.
 
-    ``policy``: ``"agent"`` (the trained policy), ``"cem"`` (CEM over the critic towards one
-    success example of ``example_dataset``) or ``"random"`` (uniform random actions). ``env_id``
-    ``None`` means the training dataset's env.
+    ``policy``: a key of :data:`POLICY_KINDS` (``"agent"``, ``"cem"`` or ``"random"``).
+    ``env_id`` ``None`` means the training dataset's env.
     """
 
     label: str
@@ -125,6 +161,9 @@ class EvalTarget:
     env_id: str | None = None
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     example_dataset: str | None = None
+
+    def __post_init__(self) -> None:
+        policy_kind(self.policy)  # fail when the spec is written, not when the cell runs
 
 
 @dataclass(frozen=True)
@@ -146,7 +185,7 @@ class Cell:
 
     def steps(self, scale: Scale) -> int:
         """Gradient steps of this run (critics that CEM plans over may train longer)."""
-        planned = any(t.policy == "cem" for t in self.evals)
+        planned = any(policy_kind(t.policy).plans for t in self.evals)
         if planned and scale.cem_critic_steps is not None:
             return scale.cem_critic_steps
         return scale.steps_for(self.dataset)
@@ -167,21 +206,10 @@ class Experiment:
     x_values: Callable[[Scale], dict[str, float]] = field(default=lambda s: {})
 
 
-#: Recipes (base names) whose observations are images: they train for ``image_steps``.
-IMAGE_RECIPES = frozenset(
-    {
-        "fetch_reach_image_medium",
-        "fetch_reach_image_hard",
-        "fetch_push_image_medium",
-        "fetch_push_image_0.1x",
-        "fetch_push_image_10x",
-        "fetch_push_occluded_medium",
-    }
-)
-
-
-def _is_image(dataset: str) -> bool:
-    return dataset.removesuffix("_small") in IMAGE_RECIPES
+def is_image_dataset(dataset: str) -> bool:
+    """Whether the recipe ``dataset`` holds images (it trains for ``Scale.image_steps``): render
+    recipes are the camera images of a state recipe."""
+    return get_recipe(dataset).kind == "render"
 
 
 def _name(base: str, scale: Scale) -> str:
@@ -226,12 +254,6 @@ SIZE_TASKS = [
     ("10x", "fetch_push_image_10x"),
 ]
 
-#: Training episodes of the size study's datasets at each scale (the plot's x axis).
-SIZE_EPISODES = {
-    "paper": {"0.1x": 3_966, "1x": 31_271, "10x": 300_578},
-    "small": {"0.1x": 100, "1x": 200, "10x": 400},
-}
-
 RANDOM_X_SPLITS = ("train", "interpolation", "extrapolation")
 MULTITASK_TASKS = ("close", "half_closed", "open", "reach_near", "reach_medium", "reach_far")
 
@@ -243,7 +265,8 @@ def _examples_cells(scale: Scale) -> list[Cell]:
 
 
 def _examples_x(scale: Scale) -> dict[str, float]:
-    pool = 500  # every FetchPush-image recipe keeps 500 success examples
+    # "all": the whole example pool the recipe keeps.
+    pool = get_recipe(_name("fetch_push_image_medium", scale)).success_examples.pool
     return {**{str(n): float(n) for n in scale.num_examples}, "all": float(pool)}
 
 
@@ -252,8 +275,10 @@ def _size_cells(scale: Scale) -> list[Cell]:
 
 
 def _size_x(scale: Scale) -> dict[str, float]:
-    table = SIZE_EPISODES["small" if scale.dataset_suffix else "paper"]
-    return {k: float(v) for k, v in table.items()}
+    # The plot's x axis: the episodes each dataset of the size study holds at this scale.
+    return {
+        label: float(get_recipe(_name(base, scale)).total_episodes) for label, base in SIZE_TASKS
+    }
 
 
 def _random_x_cells(scale: Scale) -> list[Cell]:
