@@ -101,6 +101,26 @@ def test_registry_and_presets() -> None:
         get_config("paper", method="purl", pu_eta=1.5)
 
 
+def test_presets_are_the_documented_values_for_every_method() -> None:
+    # docs/algorithm.md "Presets": small = one shared set + each method's 256-unit networks.
+    for m in METHODS:
+        small, paper = get_config("small", method=m), get_config("paper", method=m)
+        shared = (small.batch_size, small.image_batch_size, small.steps, small.steps_per_call)
+        assert shared == (256, 64, 20_000, 50), m
+        assert (small.compute_dtype, small.conv_impl, small.num_success_examples) == (
+            "float32",
+            "im2col",
+            None,
+        )
+        assert small.conv_layers == ((16, 8, 4), (32, 4, 2)) and paper.compute_dtype == "bfloat16"
+        for f in ("critic_hidden", "actor_hidden", "reward_hidden"):
+            if hasattr(small, f):
+                assert (getattr(small, f), getattr(paper, f)) == ((256, 256), (1024, 1024)), (m, f)
+        assert get_config("paper_im2col", method=m) == paper.replace(conv_impl="im2col")
+        assert laeo_algo.METHOD_PRESETS[m] is AGENTS[m].presets
+    assert get_config("small").repr_dim == get_config("small", method="gcrl").repr_dim == 64
+
+
 # --------------------------------------------------------------------------- learned reward
 @pytest.mark.parametrize("method", ["oril", "purl"])
 def test_learned_reward_ranks_success_above_failures(method) -> None:
