@@ -22,6 +22,7 @@ import pytest
 
 import laeo_algo
 import laeo_data
+from laeo_algo.parallel import run_parallel
 
 STEPS = 5_000
 
@@ -38,19 +39,31 @@ def _closest_approach(agent, env) -> float:
     return best
 
 
+def fit_and_measure(path: str, method: str) -> dict[str, float]:
+    """Fit ``method`` on the dataset at ``path`` (seed 0); its success rate on 20 evaluation
+    episodes and its closest approach. Top level, so a worker process can run it."""
+    dataset = laeo_data.load(path, quiet=True)
+    agent = laeo_algo.fit(
+        dataset, "small", method=method, steps=STEPS, seed=0, eval_every=0, progress=False
+    )
+    env = dataset.recover_env()
+    try:
+        rate = laeo_algo.evaluate(agent, env, 20).success_rate
+        closest = _closest_approach(agent, env)
+    finally:
+        env.close()
+    return {"rate": rate, "closest": closest}
+
+
 @pytest.mark.slow
 def test_laeo_beats_bc_on_systematically_biased_fetch_reach(build_small):
-    dataset = laeo_data.load(build_small("fetch_reach_biased_small"), quiet=True)
+    path = build_small("fetch_reach_biased_small")
+    dataset = laeo_data.load(path, quiet=True)
     assert 0.35 <= dataset.metadata["success_rate"] <= 0.60
-    rates, closest = {}, {}
-    for method in ("laeo", "bc"):
-        agent = laeo_algo.fit(
-            dataset, "small", method=method, steps=STEPS, seed=0, eval_every=0, progress=False
-        )
-        env = dataset.recover_env()
-        rates[method] = laeo_algo.evaluate(agent, env, 20).success_rate
-        closest[method] = _closest_approach(agent, env)
-        env.close()
+    # The two runs at once, one per core (one core: both here, one after the other).
+    runs = run_parallel(fit_and_measure, [(str(path), m) for m in ("laeo", "bc")], jobs=2)
+    rates = {m: r["rate"] for m, r in zip(("laeo", "bc"), runs, strict=True)}
+    closest = {m: r["closest"] for m, r in zip(("laeo", "bc"), runs, strict=True)}
     summary = f"success {rates}, closest approach (m) {closest}"
     assert rates["laeo"] >= 0.8, summary
     assert rates["bc"] <= rates["laeo"] - 0.6, summary
