@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
-DATASETS = ("fetch_push_medium_small", "fetch_reach_biased_small")
+#: The documented table was measured on the v1 data (before the v2 behaviour model).
+DATASETS = ("fetch_push_medium_small-v1", "fetch_reach_biased_small")
 METHODS = ("laeo", "bc")
 
 

@@ -51,17 +51,18 @@ def card(name: str) -> dict:
     }
 
 
-def recipe_card(name: str) -> dict:
-    """What the recipe file records about a named dataset (no build needed)."""
+def recipe_card(recipe: recipes.Recipe) -> dict:
+    """What the recipe file records about a named dataset version (no build needed)."""
     from laeo_data import reference
 
-    recipe = recipes.get_recipe(name)
     try:
-        scores = reference.reference_scores(name).as_dict()
+        scores = reference.reference_scores(recipe).as_dict()
     except KeyError:
         scores = {}
     return {
-        "name": name,
+        "name": recipe.name,
+        "version": recipe.version,
+        "behaviour": "v2 checkpoints" if recipe.stream.behaviour else "v1 noise",
         "env_id": recipe.env_id,
         "episodes": recipe.total_episodes,
         "frozen_success_rate": recipe.frozen_success_rate,
@@ -82,18 +83,22 @@ def _pct(value) -> str:
 
 
 def recipes_table() -> None:
-    names = [n for n in recipes.known_names() if not n.endswith(recipes.SMALL_SUFFIX)]
-    rows = [recipe_card(n) for n in names]
+    """Every version of every paper-size recipe, latest versions first."""
+    chosen = [r for r in recipes.all_recipes() if not r.name.endswith(recipes.SMALL_SUFFIX)]
+    chosen.sort(key=lambda r: (-r.version, r.name))
+    rows = [recipe_card(r) for r in chosen]
     print(
-        "| dataset | episodes | data (frozen v1) | acceptance band | calibrated to | fingerprint | random | expert | BC |"
+        "| dataset | v | behaviour | episodes | data (frozen) | acceptance band | calibrated to "
+        "| fingerprint | random | expert | BC |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         band = r["acceptance_band"]
         cal = r["calibration_band"]
         bc = "—" if r["bc_mean"] is None else f"{r['bc_mean']:.1%} ± {r['bc_se']:.1%}"
         print(
-            f"| `{r['name']}` | {r['episodes']} | {_pct(r['frozen_success_rate'])} | "
+            f"| `{r['name']}` | {r['version']} | {r['behaviour']} | {r['episodes']} | "
+            f"{_pct(r['frozen_success_rate'])} | "
             f"{f'{band[0]:.1%}–{band[1]:.1%}' if band else '—'} | "
             f"{f'{cal[0]:.0%}–{cal[1]:.0%}' if cal else '—'} | "
             f"`{(r['fingerprint'] or '—')[:12]}` | {_pct(r['random'])} | {_pct(r['expert'])} | "

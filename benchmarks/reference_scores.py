@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import laeo_data  # noqa: F401  registers the envs
+from laeo_algo.reference import measure
 from laeo_data import recipes, reference
 
 RESULTS = Path(__file__).parent / "results" / "reference_scores.json"
@@ -47,9 +48,7 @@ def main() -> None:
         key = json.dumps([env_id, kwargs], sort_keys=True)
         if key not in measured:
             started = time.time()
-            measured[key] = reference.measure(
-                env_id, kwargs, episodes=args.episodes, seed=args.seed
-            )
+            measured[key] = measure(env_id, kwargs, episodes=args.episodes, seed=args.seed)
             measured[key]["seconds"] = round(time.time() - started, 1)
         scores = measured[key]
         rows.append(

@@ -142,6 +142,45 @@ def _cmd_import_minari(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fingerprint(args: argparse.Namespace) -> int:
+    from laeo_data import fingerprint, recipes
+
+    chosen = [recipes.get_recipe(n) for n in args.names]
+    if args.action == "record":
+        if not chosen:
+            raise UsageError("record needs the NAMEs (name-vN for an older version) to record")
+        for recipe in chosen:
+            _record_fingerprint(recipes, recipe, fingerprint.rebuild(recipe))
+        return 0
+    failed = 0
+    for recipe in chosen or recipes.all_recipes():
+        check = fingerprint.rebuild(recipe)
+        failed += check.recorded and not check.matches
+        print(f"{recipe.name} v{recipe.version}: {check.describe()}")
+    return 1 if failed else 0
+
+
+def _record_fingerprint(recipes: Any, recipe: Any, check: Any) -> None:
+    """Write a rebuilt fingerprint into the recipe's file (a ``_small`` variant records its
+    own only when it differs from its base's)."""
+    entry = {
+        "episodes": list(check.episodes),
+        "expert_rollouts": check.expert_rollouts,
+        "sha256": check.actual,
+    }
+    base = recipe.name.removesuffix(recipes.SMALL_SUFFIX)
+    path = recipes.recipe_file(base, recipe.version)
+    raw = json.loads(path.read_text())
+    if recipe.name == base:
+        raw["fingerprint"] = entry
+    elif raw.get("fingerprint") != entry:
+        raw.setdefault("small", {})["fingerprint"] = entry
+    else:
+        raw.get("small", {}).pop("fingerprint", None)
+    recipes.write_recipe_file(path, raw)
+    print(f"{recipe.name} v{recipe.version}: {check.actual}  episodes {list(check.episodes)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="laeo-data", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
@@ -212,6 +251,14 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("dataset_id")
     imp.add_argument("output", help="path of the .h5 file to write")
     imp.set_defaults(func=_cmd_import_minari)
+
+    fp = add(
+        "fingerprint",
+        help="check recipes' stream fingerprints (rebuilds a few episodes each), or record them",
+    )
+    fp.add_argument("action", choices=["check", "record"])
+    fp.add_argument("names", nargs="*", help="default for check: every version of every recipe")
+    fp.set_defaults(func=_cmd_fingerprint)
     return parser
 
 

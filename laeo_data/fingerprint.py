@@ -12,24 +12,25 @@ moves the stream then changes the fingerprint.
 Image datasets fingerprint the state stream they re-render (``qpos``/``qvel``, observations,
 actions), never pixels, which depend on the OpenGL driver.
 
-``python -m laeo_data.fingerprint check [NAME ...]`` checks recipes;
-``python -m laeo_data.fingerprint record NAME ...`` writes new fingerprints into recipe files,
-for a new recipe or a deliberate recalibration that comes with a version bump.
+``laeo-data fingerprint check [NAME ...]`` checks recipes; ``laeo-data fingerprint record NAME
+...`` writes new fingerprints into recipe files, for a new recipe or a deliberate recalibration
+that comes with a version bump. This module sits below :mod:`laeo_data.recipes`: it gets a
+recipe's stream (:attr:`Recipe.stream`) and file (:attr:`Recipe.path`) from the recipe.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from laeo_data import collect
+from laeo_data.rollout import EXPERT_SEED_OFFSET
 from laeo_data.versions import package_versions
 
 if TYPE_CHECKING:
@@ -82,6 +83,7 @@ class FingerprintCheck:
     episodes: tuple[int, ...]
     expert_rollouts: int
     version: int = 1
+    where: str = ""  # the recipe file
 
     @property
     def recorded(self) -> bool:
@@ -101,8 +103,6 @@ class FingerprintCheck:
 
     def error(self) -> FingerprintMismatchError:
         """The error that says which recipe moved and what to do about it."""
-        from laeo_data.recipes import recipe_file
-
         return FingerprintMismatchError(
             f"{self.name} v{self.version}: its seeded stream changed: episodes {list(self.episodes)}"
             + (f" and {self.expert_rollouts} expert rollouts" if self.expert_rollouts else "")
@@ -112,8 +112,8 @@ class FingerprintCheck:
             + (version_differences() or "versions match the pins")
             + ") moved a frozen stream. Do not just overwrite the fingerprint: restore the old "
             "behaviour, or recalibrate deliberately: bump 'version' in "
-            f"{recipe_file(self.name, self.version)}, rebuild and re-measure its success rate "
-            "(`laeo-data build NAME --force`), then `python -m laeo_data.fingerprint record NAME`."
+            f"{self.where}, rebuild and re-measure its success rate "
+            "(`laeo-data build NAME --force`), then `laeo-data fingerprint record NAME`."
         )
 
 
@@ -137,19 +137,9 @@ def combine(indices: Sequence[int], episodes: Sequence[str], expert: Sequence[st
     return h.hexdigest()
 
 
-def _stream_recipe(recipe: Recipe) -> Recipe:
-    """The collect recipe whose stream a recipe holds (a render recipe's source, truncated)."""
-    from laeo_data import recipes
-
-    if recipe.kind != "render":
-        return recipe
-    source = recipes.render_source(recipe)
-    return replace(source, episodes=recipe.episodes or source.episodes)
-
-
 def choose_episodes(recipe: Recipe) -> tuple[int, ...]:
     """The fingerprinted episode indices, chosen from the recipe's drawn policy parameters."""
-    stream = _stream_recipe(recipe)
+    stream = recipe.stream
     return _choose(
         stream.seed,
         json.dumps([stream.noise, stream.behaviour], sort_keys=True),
@@ -182,7 +172,7 @@ def select_from_params(params: np.ndarray) -> tuple[int, ...]:
 
 def expert_rollouts(recipe: Recipe) -> int:
     """How many success-example rollouts the fingerprint includes (0: pool from the data)."""
-    spec = _stream_recipe(recipe).success_examples
+    spec = recipe.stream.success_examples
     return min(spec.pool, EXPERT_ROLLOUTS) if spec.source == "expert" else 0
 
 
@@ -227,7 +217,7 @@ def rebuild(recipe: Recipe) -> FingerprintCheck:
     """Collect only the fingerprinted episodes of ``recipe`` (one process) and check them."""
     indices = choose_episodes(recipe)
     n_expert = expert_rollouts(recipe)
-    stream = _stream_recipe(recipe)
+    stream = recipe.stream
     settle = stream.success_examples.settle_steps if n_expert else None
     key = json.dumps(
         [
@@ -247,8 +237,6 @@ def rebuild(recipe: Recipe) -> FingerprintCheck:
 @lru_cache(maxsize=64)
 def _rebuild_digest(key: str) -> str:
     # Recipes sharing a stream (a render recipe and its source, a _small variant) share this.
-    from laeo_data.recipes import EXPERT_SEED_OFFSET
-
     env_id, env_kwargs, seed, noise, indices, n_expert, settle = json.loads(key)
     env = collect._make_env(env_id, env_kwargs)
     try:
@@ -280,7 +268,7 @@ def draws_digest(recipe: Recipe) -> str | None:
     A checkpoint's share decides which checkpoint an episode rolls out; a small change of a
     share moves a few episodes only, maybe none of the fingerprinted ones. Drawing the
     parameters costs no rollout, so the fingerprint covers all those episodes' draws."""
-    stream = _stream_recipe(recipe)
+    stream = recipe.stream
     if not stream.behaviour:
         return None
     return _draws_digest(
@@ -302,7 +290,9 @@ def _check(recipe: Recipe, indices: tuple[int, ...], n_expert: int, actual: str)
     if draws is not None:
         actual = hashlib.sha256(f"{actual}\ndraws {draws}\n".encode()).hexdigest()
     expected = (recipe.fingerprint or {}).get("sha256")
-    return FingerprintCheck(recipe.name, expected, actual, indices, n_expert, recipe.version)
+    return FingerprintCheck(
+        recipe.name, expected, actual, indices, n_expert, recipe.version, str(recipe.path)
+    )
 
 
 def installed_versions() -> dict[str, str]:
@@ -318,52 +308,3 @@ def version_differences() -> str:
         for dist, want in FROZEN_VERSIONS.items()
         if have.get(dist) != want
     )
-
-
-def record(names: Sequence[str]) -> None:
-    """Rebuild the fingerprinted episodes of ``names`` and write them into the recipe files."""
-    from laeo_data import recipes
-
-    for name in names:
-        recipe = recipes.get_recipe(name)
-        check = rebuild(recipe)
-        entry = {
-            "episodes": list(check.episodes),
-            "expert_rollouts": check.expert_rollouts,
-            "sha256": check.actual,
-        }
-        base = recipe.name.removesuffix(recipes.SMALL_SUFFIX)
-        path = recipes.recipe_file(base, recipe.version)
-        raw = json.loads(path.read_text())
-        if recipe.name == base:
-            raw["fingerprint"] = entry
-        elif raw.get("fingerprint") != entry:
-            raw.setdefault("small", {})["fingerprint"] = entry
-        else:
-            raw.get("small", {}).pop("fingerprint", None)
-        recipes.write_recipe_file(path, raw)
-        print(f"{name}: {check.actual}  episodes {list(check.episodes)}")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m laeo_data.fingerprint check|record [NAME ...]``."""
-    from laeo_data import recipes
-
-    args = list(sys.argv[1:] if argv is None else argv)
-    if not args or args[0] not in ("check", "record"):
-        print(__doc__)
-        return 2
-    if args[0] == "record":
-        record(args[1:] or recipes.known_names())
-        return 0
-    failed = 0
-    chosen = [recipes.get_recipe(n) for n in args[1:]] or recipes.all_recipes()
-    for recipe in chosen:
-        check = rebuild(recipe)
-        failed += check.recorded and not check.matches
-        print(f"{recipe.name} v{recipe.version}: {check.describe()}")
-    return 1 if failed else 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -23,11 +23,10 @@ import numpy as np
 
 from laeo_data import collect, fileio, paths
 from laeo_data.dataset import Split, SuccessExamples
-from laeo_data.versions import __version__, package_versions
+from laeo_data.rollout import EXPERT_SEED_OFFSET
+from laeo_data.versions import __version__, gl_versions, package_versions
 
 SMALL_SUFFIX = "_small"
-#: Success-example rollouts use the recipe seed plus this, so they never coincide with episodes.
-EXPERT_SEED_OFFSET = 1_000_003
 #: A build reproduces a recipe's frozen success rate if it lands within this many binomial
 #: standard errors of it (and never closer than :data:`MIN_TOLERANCE`): an identical stream
 #: gives the identical rate; the slack is for builds on other dependency versions.
@@ -102,6 +101,20 @@ class Recipe:
     @property
     def file_name(self) -> str:
         return f"{self.name}-v{self.version}.h5"
+
+    @property
+    def stream(self) -> Recipe:
+        """The collect recipe whose seeded stream this recipe holds: itself, or a render
+        recipe's source truncated to the render recipe's episodes."""
+        if self.kind != "render":
+            return self
+        source = render_source(self)
+        return replace(source, episodes=self.episodes or source.episodes)
+
+    @property
+    def path(self) -> Path:
+        """The recipe file that declares this recipe (and version)."""
+        return recipe_file(self.name, self.version)
 
     @property
     def total_episodes(self) -> int:
@@ -221,7 +234,8 @@ def recipe_file(name: str, version: int | None = None) -> Path:
     """The file that declares ``name`` (latest version unless ``version``); a ``_small``
     variant lives in its base's file."""
     base = name.removesuffix(SMALL_SUFFIX)
-    if version is None or version == get_recipe(name).version:
+    found = _load_versions().get(name)
+    if version is None or not found or version == max(found):
         return recipe_dir() / f"{base}.json"
     return recipe_dir() / f"v{version}" / f"{base}.json"
 
@@ -531,29 +545,6 @@ def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.nd
     ]
     shards = runner.run(jobs, subdir, f"{recipe.name}: rendering", unit="frame")
     return np.concatenate([s["images"] for s in shards])
-
-
-def gl_versions() -> dict[str, str]:
-    """The OpenGL driver that renders image sets (e.g. Mesa's version), for their metadata.
-
-    Pixels depend on the driver, so image builds record it; fingerprints cover only states.
-    """
-    out = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "")}
-    try:
-        import mujoco
-        from OpenGL import GL
-
-        context = mujoco.GLContext(8, 8)
-        context.make_current()
-        try:
-            for key in ("GL_VENDOR", "GL_RENDERER", "GL_VERSION"):
-                value = GL.glGetString(getattr(GL, key))
-                out[key] = value.decode() if value else ""
-        finally:
-            context.free()
-    except Exception as err:  # recorded, never fatal: the images were rendered already
-        out["error"] = f"{type(err).__name__}: {err}"
-    return out
 
 
 #: Recipe fields that record measurements, not how to build: editing them keeps shards.

@@ -17,6 +17,9 @@ import numpy as np
 from laeo_data.behaviour import BehaviourModel
 from laeo_data.format.schema import SPLIT_FIELDS
 
+#: Success-example rollouts use the recipe seed plus this, so they never coincide with episodes.
+EXPERT_SEED_OFFSET = 1_000_003
+
 #: Per-episode policy parameters recorded in every dataset (in this order).
 POLICY_PARAM_NAMES: tuple[str, ...] = (
     "gaussian_std",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 import laeo_data
+from laeo_algo.reference import measure
 from laeo_data import cli, recipes, reference
 
 NAMES = recipes.known_names()
@@ -30,7 +31,7 @@ def test_recorded_scores_are_what_the_protocol_measures():
     # Measured, never typed in: re-measure one env configuration and compare exactly.
     recipe = recipes.get_recipe("fetch_reach_medium")
     stored = recipe.reference_scores
-    again = reference.measure(recipe.env_id, recipe.env_kwargs, episodes=stored["episodes"])
+    again = measure(recipe.env_id, recipe.env_kwargs, episodes=stored["episodes"])
     assert again["protocol"] == stored["protocol"], (
         "the evaluation protocol changed since the reference scores were measured; re-measure "
         "them: python benchmarks/reference_scores.py --write"
