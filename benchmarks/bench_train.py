@@ -211,7 +211,7 @@ def learn_seed(dtype: str, seed: int, steps: int, episodes: int) -> dict[str, An
     import laeo_data
     from laeo_algo import evaluate, fit
 
-    ds = laeo_data.load("fetch_push_medium_small", quiet=True)
+    ds = laeo_data.load("fetch_push_medium_small-v1", quiet=True)
     cfg = get_config("small", compute_dtype=dtype)
     agent = fit(ds, cfg, steps=steps, seed=seed, eval_every=0, progress=False)
     env = ds.recover_env()
@@ -232,7 +232,7 @@ def bench_learning(steps: int, seeds: int, episodes: int, jobs: int) -> dict[str
     """bf16 vs f32 LAEO learning on fetch_push_medium_small (same seeds, same data)."""
     import laeo_data
 
-    laeo_data.load("fetch_push_medium_small", quiet=True)  # build once, before the workers
+    laeo_data.load("fetch_push_medium_small-v1", quiet=True)  # build once, before the workers
     args = [(dt, s, steps, episodes) for dt in DTYPES for s in range(seeds)]
     runs = run_parallel(learn_seed, args, jobs)
     out: dict[str, Any] = {"steps": steps, "episodes": episodes, "runs": runs}

@@ -1,6 +1,7 @@
 """End to end: on noisy FetchPush data LAEO (default config) beats behavioural cloning.
 
-``fetch_push_medium_small``: 200 noisy pushing-controller episodes (180 train). Both methods
+``fetch_push_medium_small-v1``: 200 noisy pushing-controller episodes (180 train; the v1
+data, zero-mean noise around the expert, on which the numbers below were measured). Both methods
 run the quickstart's budget (``small`` preset, 5,000 gradient steps) for training seeds 0 and 1,
 one process per core, and are evaluated with the standard protocol (50 episodes per run, reset
 seeds from 10,000, pre-solved resets skipped).
@@ -23,7 +24,7 @@ STEPS, EPISODES, SEEDS = 5_000, 50, (0, 1)
 
 @pytest.mark.slow
 def test_laeo_beats_bc_on_noisy_fetch_push_over_two_seeds(build_small):
-    path = str(build_small("fetch_push_medium_small"))
+    path = str(build_small("fetch_push_medium_small-v1"))
     tasks = [(path, m, s, STEPS, EPISODES) for m in ("laeo", "bc") for s in SEEDS]
     runs = run_parallel(fit_and_evaluate, tasks, jobs=2)
     rate = {
