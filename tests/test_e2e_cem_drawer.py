@@ -44,8 +44,9 @@ TEST_CEM = CEMConfig(iterations=4, population=1_000, elites=100)
 
 @pytest.fixture(scope="module")
 def drawer_agent(build_small):
-    """The small LAEO preset trained 12,000 steps on the small RandomX drawer dataset (seed 0)."""
-    dataset = laeo_data.load(build_small("sawyer_drawer_random_x_medium_small"), quiet=True)
+    """The small LAEO preset trained 12,000 steps on the small RandomX drawer dataset (seed 0;
+    version 1, the data the numbers above were measured on)."""
+    dataset = laeo_data.load(build_small("sawyer_drawer_random_x_medium_small-v1"), quiet=True)
     cfg = get_config("small", method="laeo")
     return laeo_algo.fit(dataset, cfg, steps=12_000, seed=0, eval_every=0, progress=False)
 

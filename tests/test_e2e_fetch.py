@@ -1,6 +1,6 @@
 """End to end on a small built dataset: build it from its recipe, fit LAEO, evaluate.
 
-``fetch_reach_medium_small``: 200 noisy-expert FetchReach episodes, about half of them
+``fetch_reach_medium_small-v1``: 200 noisy-expert FetchReach episodes, about half of them
 successful. The ``small`` preset for 3,000 gradient steps reaches the goal from FetchReach's
 (deterministic) reset; measured 100% on 30 episodes.
 """
@@ -15,7 +15,8 @@ import laeo_data
 
 @pytest.mark.slow
 def test_laeo_learns_fetch_reach_from_a_small_built_dataset(build_small, tmp_path):
-    dataset = laeo_data.load(build_small("fetch_reach_medium_small"), quiet=True)
+    # Version 1: the data the numbers above were measured on.
+    dataset = laeo_data.load(build_small("fetch_reach_medium_small-v1"), quiet=True)
     assert 0.35 <= dataset.metadata["success_rate"] <= 0.60
     agent = laeo_algo.fit(
         dataset,
