@@ -43,7 +43,9 @@ def card(name: str) -> dict:
         "transitions": sum(s.num_transitions for s in splits),
         "success_rate": ds.metadata["success_rate"],
         "band": recipe.acceptance_band,
-        "fingerprint_matches": (ds.metadata.get("fingerprint") or {}).get("matches"),
+        "fingerprint_matches": (
+            ds.metadata.get("fingerprint_check") or ds.metadata.get("fingerprint") or {}
+        ).get("matches"),
         "success_examples": len(ds.success_examples),
         "file_mb": path.stat().st_size / 1e6,
         "raw_mb": raw / 1e6,

@@ -22,25 +22,27 @@ RESULTS = Path(__file__).parent / "results" / "fresh_load.json"
 
 def main() -> None:
     names = sys.argv[1:] or ["fetch_push_hard", "sawyer_window_open_medium"]
-    out: dict = {}
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        for name in names:
+    # Earlier runs (other versions, other names) are kept: results are keyed by name-vN.
+    out: dict = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    for name in names:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             started = time.time()
             ds = laeo_data.load(name)
-            out[name] = {
-                "success_rate": ds.metadata["success_rate"],
-                "fingerprint": ds.metadata["fingerprint"],
-                "episodes": ds.train.num_episodes + ds.val.num_episodes,
-                "seconds": time.time() - started,
-                "package_versions": ds.metadata["package_versions"],
-                "content_sha256": ds.metadata.get("content_sha256"),
-            }
-            print(name, json.dumps(out[name]), flush=True)
-    out["warnings"] = [f"{w.category.__name__}: {w.message}" for w in caught]
-    print("warnings:", out["warnings"] or "none")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=1) + "\n")
+        key = f"{ds.name}-v{ds.metadata['dataset_version']}"
+        out[key] = {
+            "success_rate": ds.metadata["success_rate"],
+            "fingerprint": ds.metadata["fingerprint"],
+            "fingerprint_check": ds.metadata.get("fingerprint_check"),
+            "episodes": ds.train.num_episodes + ds.val.num_episodes,
+            "seconds": time.time() - started,
+            "package_versions": ds.metadata["package_versions"],
+            "content_sha256": ds.metadata.get("content_sha256"),
+            "warnings": [f"{w.category.__name__}: {w.message}" for w in caught],
+        }
+        print(key, json.dumps(out[key]), flush=True)
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

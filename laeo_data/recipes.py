@@ -149,9 +149,12 @@ class Recipe:
         return (round(max(0.0, p - tol), 4), round(min(1.0, p + tol), 4))
 
     def to_json(self) -> dict[str, Any]:
-        """The recipe as recorded in the dataset's metadata (less its reference scores, which
-        describe evaluation, not the data, and are filled in after a build)."""
-        raw = {k: v for k, v in self.raw.items() if k != "reference_scores"}
+        """The recipe as recorded in the dataset's metadata, less what is measured after a
+        build: its reference scores and, from v2 on, its frozen rate, fingerprint and
+        calibration notes, so recording a measurement never changes the content hash of data
+        built before it (v1 files keep their frozen layout and hashes)."""
+        skip = {"reference_scores"} | (set(_RECORDED_AFTER_BUILD) if self.version >= 2 else set())
+        raw = {k: v for k, v in self.raw.items() if k not in skip}
         return {**raw, "name": self.name, "version": self.version}
 
 
@@ -338,10 +341,16 @@ def build(
                 "episodes": list(stream_check.episodes),
                 "expert_rollouts": stream_check.expert_rollouts,
                 "sha256": stream_check.actual,
-                "recorded": stream_check.expected,
-                "matches": stream_check.matches if stream_check.recorded else None,
             },
         }
+        check = {
+            "recorded": stream_check.expected,
+            "matches": stream_check.matches if stream_check.recorded else None,
+        }
+        if recipe.version >= 2:  # the comparison depends on the recipe file: not hashed
+            metadata["fingerprint_check"] = check
+        else:  # v1's frozen layout
+            metadata["fingerprint"].update(check)
         if recipe.kind == "render":
             # Pixels depend on the OpenGL driver (e.g. Mesa's version): recorded with the
             # versions, which the content hash leaves out, as it does not cover the machine.
@@ -547,14 +556,11 @@ def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.nd
     return np.concatenate([s["images"] for s in shards])
 
 
+#: Recipe keys written after a build from its measurements (left out of v2 files' metadata).
+_RECORDED_AFTER_BUILD = ("measured_success_rate", "measured_by", "fingerprint", "calibration")
+
 #: Recipe fields that record measurements, not how to build: editing them keeps shards.
-_MEASUREMENT_FIELDS = (
-    "raw",
-    "measured_success_rate",
-    "measured_by",
-    "fingerprint",
-    "reference_scores",
-)
+_MEASUREMENT_FIELDS = ("raw", "reference_scores", *_RECORDED_AFTER_BUILD)
 
 
 def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:

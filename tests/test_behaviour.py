@@ -142,3 +142,26 @@ def test_v2_recipes_use_the_behaviour_model_and_keep_v1_frozen():
     image = recipes.get_recipe("fetch_push_image_0.1x")
     assert recipes.render_source(image).version == 2
     assert recipes.render_source(recipes.get_recipe("fetch_push_image_0.1x", 1)).version == 1
+
+
+def test_recording_measurements_keeps_a_v2_builds_content_hash(tmp_path):
+    """A v2 file's metadata leaves out what is measured after the build (frozen rate,
+    fingerprint, calibration notes), so recording them keeps the content hash."""
+    import copy
+
+    from laeo_data import format as fmt
+
+    raw = copy.deepcopy(recipes.get_recipe("fetch_reach_medium_small").raw)
+    raw.update(episodes=4, success_band=None)
+    first = recipes.build(recipes.parse_recipe(raw), root=tmp_path / "a", progress=False, workers=1)
+    raw.update(measured_success_rate=0.5, measured_by="a test", calibration="re-measured")
+    raw["fingerprint"] = {"episodes": [0], "expert_rollouts": 0, "sha256": "0" * 64}
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the made-up fingerprint and rate do not match
+        second = recipes.build(
+            recipes.parse_recipe(raw), root=tmp_path / "b", progress=False, workers=1
+        )
+    assert fmt.content_hash(first) == fmt.content_hash(second)
+    assert "measured_success_rate" not in fmt.read_metadata(second)["recipe"]

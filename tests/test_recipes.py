@@ -74,7 +74,8 @@ def test_small_recipe_builds_into_its_band(name, build_small):
     if recipe.frozen_success_rate is not None:
         # The frozen stream, rebuilt with the pinned versions, gives the frozen rate exactly.
         assert rate == pytest.approx(recipe.frozen_success_rate, abs=1e-9)
-    assert dataset.metadata["fingerprint"]["matches"] is True
+    meta = dataset.metadata
+    assert meta.get("fingerprint_check", meta["fingerprint"])["matches"] is True
     assert dataset.train.num_episodes > 0 and len(dataset.success_examples) > 0
     assert dataset.env_id == recipe.env_id
     if dataset.is_image:

@@ -34,6 +34,9 @@ HASH_EXCLUDED_KEYS = frozenset(
         # Where a file was converted from (e.g. a Minari import): provenance, not content, so
         # a round trip through another format keeps the content hash.
         "imported_from",
+        # A build's fingerprint compared with its recipe's recorded one (v2 files): recording a
+        # fingerprint in the recipe after a build must not change the data's hash.
+        "fingerprint_check",
     }
 )
 
