@@ -112,6 +112,7 @@ def tiny_build(tmp_path_factory):
     return recipes.build(recipes.parse_recipe(TINY), root=root, progress=False, workers=1)
 
 
+@pytest.mark.slow  # TINY builds (several seconds each)
 def test_same_recipe_and_seed_give_identical_content(tmp_path, tiny_build):
     recipe = recipes.parse_recipe(TINY)
     a = tiny_build
@@ -121,6 +122,7 @@ def test_same_recipe_and_seed_give_identical_content(tmp_path, tiny_build):
     assert content_hash(other) != content_hash(a)
 
 
+@pytest.mark.slow  # TINY builds (several seconds each)
 def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch, tiny_build):
     recipe = recipes.parse_recipe(TINY)
     real = collect.run_job
@@ -153,6 +155,7 @@ def _build_in_process(args):
     return str(recipes.build(recipes.parse_recipe(raw), root=root, progress=False, workers=1))
 
 
+@pytest.mark.slow  # TINY builds (several seconds each)
 def test_two_builds_of_one_name_at_once_do_not_collide(tmp_path, tiny_build):
     with mp.get_context("spawn").Pool(2) as pool:
         paths = pool.map(_build_in_process, [(TINY, str(tmp_path))] * 2)
