@@ -34,6 +34,9 @@ from laeo_algo.api import Agent
 from laeo_algo.cem import CEMConfig, CEMPolicy, cem_action, cem_maximize
 from laeo_algo.registry import get_config
 
+#: The machine's load before this benchmark started anything (the note says idle or shared).
+LOAD_AT_START = os.getloadavg()
+
 RESULTS = Path(__file__).parent / "results" / "bench_cem.json"
 
 
@@ -130,8 +133,13 @@ def main() -> None:
                 "devices": [str(d) for d in jax.devices()],
                 "cpu_count": os.cpu_count(),
                 "load_average": os.getloadavg(),
-                "note": "shared machine: other jobs ran during the measurement; ratios are "
-                "side by side (interleaved calls)",
+                "load_average_at_start": LOAD_AT_START,
+                "note": (
+                    "idle at the start"
+                    if LOAD_AT_START[0] < 0.5 * (os.cpu_count() or 1)
+                    else "shared machine"
+                )
+                + ": ratios are side by side (interleaved calls)",
                 "platform": platform.platform(),
                 "jax": jax.__version__,
             },

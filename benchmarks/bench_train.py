@@ -39,6 +39,9 @@ from laeo_algo.parallel import run_parallel
 from laeo_algo.registry import get_config
 from laeo_algo.train import run_steps
 
+#: The machine's load before this benchmark started anything (the note says idle or shared).
+LOAD_AT_START = os.getloadavg()
+
 RESULTS = Path(__file__).parent / "results" / "bench_train.json"
 DTYPES = ("float32", "bfloat16")
 
@@ -328,7 +331,13 @@ def main() -> None:
         "jax": jax.__version__,
         "platform": platform.platform(),
         "load_average": os.getloadavg(),
-        "note": "shared machine: other jobs ran during the measurement; ratios are side by side",
+        "load_average_at_start": LOAD_AT_START,
+        "note": (
+            "idle at the start"
+            if LOAD_AT_START[0] < 0.5 * (os.cpu_count() or 1)
+            else "shared machine"
+        )
+        + ": ratios are side by side (interleaved calls)",
         "cases": rows,
         "jobs": jobs,
     }
