@@ -189,6 +189,11 @@ def _reproduce(args: argparse.Namespace) -> None:
     from laeo_algo.experiments.specs import EXPERIMENTS
 
     names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
+    if args.plan:
+        from laeo_algo.experiments.runner import plan
+
+        print(plan(names, args.scale, args.out, data_root=args.data_dir))
+        return
     paths = run_experiments(
         names,
         args.scale,
@@ -295,6 +300,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="docs/results", help="results folder (SCALE/NAME.json)")
     r.add_argument("--jobs", type=positive, default=1, help="training runs at once (processes)")
     r.add_argument("--force", action="store_true", help="rerun cells that have results")
+    r.add_argument(
+        "--plan",
+        action="store_true",
+        help="print the runs, builds and expected wall time; run nothing",
+    )
     r.add_argument("--data-dir", default=None, help="dataset root (default $LAEO_DATA_DIR)")
     r.add_argument("--no-progress", action="store_true")
     r.set_defaults(func=_reproduce)

@@ -13,7 +13,7 @@ import pytest
 from laeo_algo.experiments import EXPERIMENTS, SCALES, render, run_experiments, write_report
 from laeo_algo.experiments import runner as runner_mod
 from laeo_algo.experiments.report import cell_stats, experiment_table, readme_block
-from laeo_algo.experiments.runner import record_key
+from laeo_algo.experiments.runner import plan, record_key
 from laeo_algo.experiments.specs import experiment_cells
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
@@ -138,6 +138,16 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
     mt = json.loads(paths["multitask"].read_text())
     assert {r["method"] for r in mt["records"]} == {"cem", "random"}
     assert len({r["row"] for r in mt["records"]}) == 6
+    # Trained-policy records carry the learning curve; its last point is the end of training.
+    bench = json.loads(paths["benchmark"].read_text())["records"]
+    assert bench and all(len(r["curve"]) == SCALES["tiny"].curve_points for r in bench)
+    for rec in bench:
+        assert [p["steps"] for p in rec["curve"]] == [rec["steps"] // 2, rec["steps"]]
+        assert all(0.0 <= p["success_rate"] <= 1.0 for p in rec["curve"])
+    assert all("curve" not in r for r in mt["records"])  # planners: the end only
+    # The plan sees every record measured on the builds in place: nothing left to train.
+    text = plan(None, "tiny", tmp_path, data_root=built_root)
+    assert text.count(": 0 training runs to do") == len(EXPERIMENTS), text
     # A second run finds every result on disk and trains nothing.
     monkeypatch.setattr(runner_mod, "run_fit", lambda *a, **k: pytest.fail("retrained"))
     run_experiments(None, "tiny", tmp_path, data_root=built_root, progress=False)
@@ -151,6 +161,18 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
     with pytest.raises(RuntimeError, match="interrupted"):
         run_experiments(None, "tiny", tmp_path, data_root=built_root, force=True, progress=False)
     assert {n: json.loads(p.read_text())["records"] for n, p in paths.items()} == before
+    # A record measured on another build of its dataset is recomputed, not reused.
+    payload = json.loads(paths["random_x"].read_text())
+    payload["records"][0]["dataset_sha256"] = "0" * 64
+    paths["random_x"].write_text(json.dumps(payload))
+    with pytest.raises(RuntimeError, match="interrupted"):
+        run_experiments(["random_x"], "tiny", tmp_path, data_root=built_root, progress=False)
+    monkeypatch.setattr(runner_mod, "run_fit", lambda *a, **k: pytest.fail("retrained"))
+    run_experiments(["benchmark"], "tiny", tmp_path, data_root=built_root, progress=False)
+    for n, p in paths.items():  # put the file back as it was, for the report below
+        if n == "random_x":
+            payload["records"] = before[n]
+            p.write_text(json.dumps(payload))
     # The report renders every experiment, deterministically.
     (tmp_path / "README.md").write_text(
         "x\n<!-- results:tiny:begin -->\n<!-- results:tiny:end -->\n"
@@ -182,6 +204,26 @@ def test_committed_cpu_results_regenerate_the_committed_tables_and_figures():
             a = np.asarray(Image.open(committed).convert("RGB"), dtype=np.float64)
             b = np.asarray(Image.open(io.BytesIO(content)).convert("RGB"), dtype=np.float64)
             assert a.shape == b.shape and np.abs(a - b).mean() < 8.0, rel
+
+
+def test_plan_lists_runs_builds_and_expected_time_and_runs_nothing(tmp_path, capsys):
+    from laeo_algo.cli import main
+
+    text = plan(["benchmark", "multitask"], "cpu", tmp_path, data_root=tmp_path / "none")
+    cells = EXPERIMENTS["benchmark"].cells(SCALES["cpu"])
+    runs = len({c.fit_key(SCALES["cpu"]) for c in cells})
+    assert f"benchmark: {runs} training runs to do" in text, text
+    assert "build fetch_push_medium_small (200 episodes" in text
+    assert (
+        "multitask:" in text
+        and "12,000 steps" in text
+        and text.splitlines()[-1].startswith("total: about")
+    )
+    assert not (tmp_path / "none").exists() and not list(tmp_path.glob("cpu/*.json"))
+    assert main(["reproduce", "random_x", "--scale", "tiny", "--plan", "--out", str(tmp_path)]) == 0
+    assert "random_x:" in capsys.readouterr().out
+    with pytest.raises(KeyError, match="unknown experiment"):
+        plan(["nope"], "cpu", tmp_path)
 
 
 def test_cli_reproduce_report_renders_existing_results(tmp_path, capsys):

@@ -18,8 +18,17 @@ import numpy as np
 
 from laeo_algo.checkpoint import write_atomic
 from laeo_algo.experiments.report import read_payloads
-from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Cell, EvalTarget, Scale, policy_kind
+from laeo_algo.experiments.specs import (
+    EXPERIMENTS,
+    SCALES,
+    Cell,
+    EvalTarget,
+    Scale,
+    is_image_dataset,
+    policy_kind,
+)
 from laeo_algo.parallel import imap_parallel
+from laeo_data.format import content_hash
 
 FORMAT_VERSION = 1
 
@@ -99,6 +108,15 @@ def run_fit(
         scale.preset, method=cell.method, num_success_examples=cell.num_success_examples
     )
     steps = cell.steps(scale)
+    # The learning curve: the trained policy on the dataset's own env at evenly spaced steps,
+    # with the scale's evaluation protocol (the last point is the end of training).
+    wants_curve = any(policy_kind(t.policy).is_trained_agent and t.env_id is None for t in targets)
+    every = steps // scale.curve_points if scale.curve_points > 1 and wants_curve else 0
+    if every and (every * scale.curve_points != steps or every % cfg.steps_per_call):
+        raise ValueError(
+            f"scale {scale.name!r}: {steps} steps in {scale.curve_points} curve points of "
+            f"whole jitted calls ({cfg.steps_per_call} steps) is impossible; change the steps"
+        )
     started = time.perf_counter()
     agent = fit(
         dataset,
@@ -106,10 +124,13 @@ def run_fit(
         method=cell.method,
         steps=steps,
         seed=cell.seed,
-        eval_every=0,
+        eval_every=every,
+        eval_episodes=scale.eval_episodes,
+        eval_seed=scale.eval_seed,
         progress=False,
     )
-    train_seconds = time.perf_counter() - started
+    train_seconds = time.perf_counter() - started  # includes the curve's evaluations
+    curve = _curve(agent.log) if every else None
     fit_key = cell.fit_key(scale)
     records = []
     for target in targets:
@@ -132,6 +153,7 @@ def run_fit(
             )
         finally:
             env.close()
+        on_curve = curve is not None and kind.is_trained_agent and target.env_id is None
         records.append(
             {
                 "key": record_key(fit_key, target, scale),
@@ -162,9 +184,31 @@ def run_fit(
                 },
                 "config": config_to_dict(cfg),
                 "device": jax.devices()[0].platform,
+                **({"curve": curve} if on_curve else {}),
             }
         )
     return records
+
+
+def _curve(log: Any) -> list[dict[str, Any]]:
+    """The periodic evaluations of a run, each with the training metrics logged nearest to its
+    step (the critic's in-batch accuracy tells whether a contrastive critic still learns)."""
+    points = []
+    for ev in log.evals:
+        near = min(log.metrics, key=lambda m: abs(m["step"] - ev["step"]), default={})
+        points.append(
+            {
+                "steps": int(ev["step"]),
+                "success_rate": float(ev["success_rate"]),
+                "stderr": _finite_or_none(ev.get("stderr"), 4),
+                **{
+                    k: _finite_or_none(near[k], 5)
+                    for k in ("critic_acc", "critic_loss", "actor_loss")
+                    if k in near
+                },
+            }
+        )
+    return points
 
 
 def _finite_or_none(x: float | None, digits: int = 2) -> float | None:
@@ -201,6 +245,13 @@ def _load_records(out: Path, scale: str) -> dict[str, dict[str, Any]]:
         for rec in payload.get("records", []):
             known.setdefault(rec["key"], rec)
     return known
+
+
+def _same_build(record: dict[str, Any], built: dict[str, str]) -> bool:
+    """Whether a record on disk was measured on the dataset build in place now (its content
+    sha256): a record from another build of a dataset is recomputed, not reused."""
+    sha = built.get(record.get("dataset", ""))
+    return sha is None or record.get("dataset_sha256") == sha
 
 
 def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) -> dict[str, Any]:
@@ -262,7 +313,20 @@ def run_experiments(
     # Records on disk stay in the files until a rerun replaces them, also with ``force``, so an
     # interrupted forced rerun loses nothing.
     known = _load_records(out, scale)
-    done = {} if force else known
+    # Build every dataset the experiments use up front (so workers never build one twice), and
+    # reuse a record only if it was measured on this very build of its dataset.
+    datasets = sorted(
+        {c.dataset for cells in cells_of.values() for c in cells or []}
+        | {
+            t.example_dataset
+            for cells in cells_of.values()
+            for c in cells or []
+            for t in c.evals
+            if t.example_dataset
+        }
+    )
+    built = {name: content_hash(_dataset_path(name, root, progress=progress)) for name in datasets}
+    done = {} if force else {k: r for k, r in known.items() if _same_build(r, built)}
 
     # One unit per distinct training run: its first cell and the union of evaluations needed.
     units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
@@ -285,12 +349,6 @@ def run_experiments(
             _write_json(paths[n], payload)
         return paths
 
-    datasets = sorted(
-        {c.dataset for c, _ in units.values()}
-        | {t.example_dataset for _, ts in units.values() for t in ts if t.example_dataset}
-    )
-    for name in datasets:  # build up front, so workers never build the same dataset twice
-        _dataset_path(name, root, progress=progress)
     paths = save()
     total = len(units)
     if progress:
@@ -318,4 +376,106 @@ def run_experiments(
     return paths if not units else save()
 
 
-__all__ = ["RandomPolicy", "results_path", "run_experiments", "run_fit"]
+#: Rates measured on this project's 2-core CPU machine, which ``--plan`` turns into expected
+#: wall times (a GPU machine runs faster; the plan says so): training steps/s of one run on
+#: both cores by (preset, images) (``benchmarks/bench_train.py``, idle machine, the presets'
+#: default dtypes: small f32, paper bf16); seconds per evaluation episode by (planner, images)
+#: (the cpu-scale records); dataset build episodes/s with 2 workers by images
+#: (``benchmarks/bench_build.py``). ``--jobs 2`` measured 1.00x the runs/hour of ``--jobs 1``.
+PLAN_TRAIN_STEPS_PER_S = {
+    ("small", False): 118.0,
+    ("small", True): 15.2,
+    ("paper", False): 6.4,
+    ("paper", True): 1.6,
+}
+PLAN_EVAL_S_PER_EPISODE = {(False, False): 0.34, (False, True): 0.81, (True, False): 2.0}
+PLAN_BUILD_EPISODES_PER_S = {False: 24.0, True: 7.3}
+
+
+def plan(
+    names: list[str] | None = None,
+    scale: str = "cpu",
+    out: str | os.PathLike[str] = "docs/results",
+    *,
+    data_root: str | os.PathLike[str] | None = None,
+) -> str:
+    """What :func:`run_experiments` would do, without running or building anything: per
+    experiment its training runs still to do (shared runs counted once, where first listed),
+    the datasets to build, and the expected wall time from :data:`PLAN_TRAIN_STEPS_PER_S` and
+    the other measured rates."""
+    from laeo_data import recipes
+    from laeo_data.paths import data_dir as default_root
+
+    if scale not in SCALES:
+        raise KeyError(f"unknown scale {scale!r}; known: {list(SCALES)}")
+    names = list(EXPERIMENTS) if not names else list(names)
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
+    sc = SCALES[scale]
+    root = Path(data_root) if data_root is not None else default_root()
+    known = _load_records(Path(out), scale)
+    seen_fits: set[str] = set()
+    seen_builds: set[str] = set()
+    lines = [f"plan for scale {scale!r} ({sc.description}); results in {out}"]
+    total_s = 0.0
+    for name in names:
+        runs, evals, seconds = 0, 0, 0.0
+        builds: list[str] = []
+        for cell in EXPERIMENTS[name].cells(sc):
+            image = is_image_dataset(cell.dataset)
+            fk = cell.fit_key(sc)
+            path = root / recipes.get_recipe(cell.dataset).file_name
+            # A record counts as done only if it was measured on the build in place (one not
+            # built yet may differ from the one the record was measured on).
+            sha = content_hash(path) if path.exists() else None
+            missing = [
+                t
+                for t in cell.evals
+                if (rec := known.get(record_key(fk, t, sc))) is None
+                or sha is None
+                or rec.get("dataset_sha256") != sha
+            ]
+            for ds in {cell.dataset} | {t.example_dataset for t in missing if t.example_dataset}:
+                recipe = recipes.get_recipe(ds)
+                if ds not in seen_builds and not (root / recipe.file_name).exists():
+                    seen_builds.add(ds)
+                    kind_image = recipe.kind == "render"
+                    t = recipe.total_episodes / PLAN_BUILD_EPISODES_PER_S[kind_image]
+                    builds.append(f"{ds} ({recipe.total_episodes:,} episodes, ~{_minutes(t)})")
+                    seconds += t
+            if not missing:
+                continue
+            if fk not in seen_fits:
+                seen_fits.add(fk)
+                runs += 1
+                rate = PLAN_TRAIN_STEPS_PER_S[(sc.preset, image)]
+                seconds += cell.steps(sc) / rate
+                if sc.curve_points > 1:  # the curve's evaluations along the run
+                    seconds += (
+                        sc.curve_points * sc.eval_episodes * PLAN_EVAL_S_PER_EPISODE[(False, image)]
+                    )
+            for t in missing:
+                kind = policy_kind(t.policy)
+                per = PLAN_EVAL_S_PER_EPISODE.get((kind.plans, image), 2.0)
+                seconds += sc.episodes_for(t.policy) * per
+                evals += 1
+        total_s += seconds
+        steps = sorted({c.steps(sc) for c in EXPERIMENTS[name].cells(sc)})
+        lines.append(
+            f"  {name}: {runs} training runs to do ({', '.join(f'{s:,}' for s in steps)} steps; "
+            f"seeds {list(sc.seeds)}), {evals} evaluations, about {_minutes(seconds)}"
+        )
+        lines.extend(f"    build {b}" for b in builds)
+    lines.append(
+        f"total: about {_minutes(total_s)} on a 2-core CPU at the measured rates "
+        "(--jobs 2 measured no faster than --jobs 1 here; a GPU machine is faster)"
+    )
+    return "\n".join(lines)
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
+
+
+__all__ = ["RandomPolicy", "plan", "results_path", "run_experiments", "run_fit"]

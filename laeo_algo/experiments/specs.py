@@ -46,6 +46,10 @@ class Scale:
     # critic than the actor does: at 1,500 or 4,000 small steps it succeeded on no drawer task.
     cem_critic_steps: int | None = None
     max_groups: int | None = None  # only the first rows of each experiment (tiny scale only)
+    # Evaluations of the trained policy along each run, evenly spaced, the last at the end
+    # (4: at 25/50/75/100% of the steps). Kept in each record's ``curve``; 1: the end only.
+    # The spacing must be a multiple of the preset's ``steps_per_call`` (50 for ``small``).
+    curve_points: int = 1
     description: str = ""
 
     def steps_for(self, dataset: str) -> int:
@@ -69,8 +73,8 @@ SCALES: dict[str, Scale] = {
         dataset_suffix="_small",
         seeds=(0,),
         multitask_seeds=(0,),
-        state_steps=50,
-        image_steps=50,
+        state_steps=100,  # two jitted calls of 50 steps: the curve's two points
+        image_steps=100,
         eval_episodes=1,
         eval_seed=10_000,
         num_examples=(1,),
@@ -78,6 +82,7 @@ SCALES: dict[str, Scale] = {
         cem_episodes=1,
         max_eval_steps=3,
         max_groups=1,
+        curve_points=2,
         description="smoke test of the pipeline; the numbers mean nothing",
     ),
     "cpu": Scale(
