@@ -192,16 +192,19 @@ def _build_npy_cache(path: Path, dataset: str, target: Path) -> None:
     print(f"laeo_data: writing uncompressed cache {target} (once)", file=sys.stderr)
     with fileio.atomic_path(target) as tmp, h5py.File(path, "r") as f:
         ds = f[dataset]
-        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=ds.dtype, shape=ds.shape)
-        for lo, hi in blocks(ds):
-            if hi > lo:
-                # Read errors are the dataset's fault (DatasetError, not OSError), so they
-                # are not mistaken for "cannot write the cache" by the caller.
-                with reading(path, f"/{dataset}"):
-                    block = ds[lo:hi]
-                out[lo:hi] = block
-        out.flush()
-        del out
+        # Plain sequential writes after the .npy header, not a writable memmap: written pages
+        # of a memmap count in this process's RSS (17 GB for a 1x image set), written file
+        # blocks do not.
+        header = {"descr": np.lib.format.dtype_to_descr(ds.dtype), "fortran_order": False}
+        with open(tmp, "wb") as out:
+            np.lib.format.write_array_header_1_0(out, {**header, "shape": ds.shape})
+            for lo, hi in blocks(ds):
+                if hi > lo:
+                    # Read errors are the dataset's fault (DatasetError, not OSError), so they
+                    # are not mistaken for "cannot write the cache" by the caller.
+                    with reading(path, f"/{dataset}"):
+                        block = ds[lo:hi]
+                    out.write(np.ascontiguousarray(block, dtype=ds.dtype).tobytes())
 
 
 def _available_ram() -> int:
