@@ -256,6 +256,59 @@ print(json.dumps(dict(frames=int(len(images)), load_s=load_s, step_ms=1e3 * step
 """
 
 
+_CHILD_FIT = r"""
+import json, sys, time
+import laeo_algo, laeo_data
+
+def status():
+    out = {}
+    with open("/proc/self/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            if key in ("VmHWM", "VmRSS", "RssAnon", "RssFile"):
+                out[key] = int(value.split()[0]) / 1024
+    return out
+
+path, steps = sys.argv[1], int(sys.argv[2])
+ds = laeo_data.load(path, lazy="mmap", quiet=True, sim_state=False)
+after_load = status()
+t = time.perf_counter()
+agent = laeo_algo.fit(ds, "small", steps=steps, eval_every=0, progress=False)
+fit_s = time.perf_counter() - t
+end = status()
+print(json.dumps(dict(frames=int(len(ds.train.images)), steps=steps, fit_s=fit_s,
+                      steps_per_s=agent.log.steps_per_second, lazy_mode=ds.metadata["lazy_mode"],
+                      peak_rss_mb=end["VmHWM"], after_load_rss_mb=after_load["VmRSS"],
+                      end_anon_mb=end["RssAnon"], end_file_mb=end["RssFile"])))
+"""
+
+#: The fit child is killed above this RSS (MB), so a regression cannot take the machine down.
+FIT_RSS_LIMIT_MB = 8_000
+
+
+def _fit_from_mmap(path: Path, steps: int) -> dict:
+    """LAEO ``small`` trained ``steps`` steps from the mmap cache, in a child whose RSS is
+    watched (peak sampled every 0.2 s besides the child's own VmHWM)."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", _CHILD_FIT, str(path), str(steps)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    peak = 0.0
+    while child.poll() is None:
+        with contextlib.suppress(OSError, KeyError):
+            peak = max(peak, _status_of(child.pid)["VmHWM"])
+        if peak > FIT_RSS_LIMIT_MB:
+            child.kill()
+            child.wait()
+            return {"killed_above_mb": FIT_RSS_LIMIT_MB, "peak_rss_mb": peak}
+        time.sleep(0.2)
+    out, _ = child.communicate()
+    if child.returncode:
+        raise SystemExit(f"the fit child failed with exit code {child.returncode}")
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def _status_of(pid: int) -> dict[str, float]:
     out = {}
     with open(f"/proc/{pid}/status") as f:
@@ -295,7 +348,9 @@ def synthetic_episodes(first: int, episodes: int):
     )
 
 
-def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> None:
+def memory_1x(
+    work: Path, frames: int, steps: int, batch: int, out: Path, fit_steps: int = 200
+) -> None:
     """Part 4: peak memory of sampling from the mmap cache of a 1x-sized image set."""
     import shutil
 
@@ -343,6 +398,7 @@ def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> Non
         )
         name = {0: "mmap", 1: "mmap, released each batch", -1: "pread from the cache"}[release]
         runs[name] = json.loads(res.stdout.strip().splitlines()[-1])
+    fit = _fit_from_mmap(path, fit_steps) if fit_steps > 0 else None
     cache_files = list(work.glob(f"{path.name}.*.npy"))
     result = {
         "frames": episodes * 51,
@@ -354,6 +410,7 @@ def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> Non
         "cache_build_s": cache_s,
         "cache_build_peak_rss_mb_sampled": peak_build,
         "sampling": runs,
+        "fit_small_from_mmap": fit,
         "machine": {
             "cpus": os.cpu_count(),
             "ram_gb": os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 1e9,
@@ -378,6 +435,12 @@ def memory_1x(work: Path, frames: int, steps: int, batch: int, out: Path) -> Non
             f"{r['peak_anon_mb']:13.0f}"
             f"{r['peak_file_mb']:13.0f}{r['step_ms']:9.1f}"
         )
+    if fit is not None:
+        print(
+            f"  laeo_algo.fit (small, {fit_steps} steps) from the mmap cache: peak RSS "
+            f"{fit['peak_rss_mb']:.0f} MB"
+            + (f", {fit['steps_per_s']:.1f} steps/s" if "steps_per_s" in fit else " (killed)")
+        )
     for f in [path, *cache_files]:
         f.unlink(missing_ok=True)
     print(f"wrote {out}")
@@ -397,11 +460,14 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=31_271 * 51, help="part 4: frames")
     parser.add_argument("--steps", type=int, default=1000, help="part 4: sampled batches")
     parser.add_argument("--batch", type=int, default=256, help="part 4: rows per batch")
+    parser.add_argument(
+        "--fit-steps", type=int, default=200, help="part 4: LAEO small steps from the cache"
+    )
     args = parser.parse_args()
     if args.memory_1x:
         work = Path(args.workdir or tempfile.mkdtemp(prefix="laeo_bench_1x_"))
         work.mkdir(parents=True, exist_ok=True)
-        memory_1x(work, args.frames, args.steps, args.batch, RESULTS_1X)
+        memory_1x(work, args.frames, args.steps, args.batch, RESULTS_1X, args.fit_steps)
         return
     if args.print_only:
         print_table(json.loads(RESULTS.read_text()))

@@ -44,6 +44,7 @@ SLOW_ELSEWHERE = frozenset(
         "tests/test_algo_train.py::test_fit_without_config_picks_the_preset_by_backend",
         "tests/test_algo_train.py::test_image_dataset_trains_and_acts",
         "tests/test_algo_train.py::test_load_agent_roundtrip",
+        "tests/test_algo_train.py::test_memory_mapped_frames_stay_on_the_host_and_train_identically",
         "tests/test_algo_train.py::test_nan_guard_keeps_last_good_checkpoint",
         "tests/test_algo_train.py::test_periodic_eval_and_progress",
         "tests/test_algo_train.py::test_num_success_examples_selectable",

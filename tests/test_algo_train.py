@@ -132,6 +132,46 @@ def test_image_dataset_trains_and_acts(tmp_path) -> None:
     assert laeo_algo.load_agent(tmp_path).spec.is_image
 
 
+@pytest.mark.parametrize("method", ["laeo", "bc"])
+def test_memory_mapped_frames_stay_on_the_host_and_train_identically(tmp_path, method) -> None:
+    import laeo_data
+    from laeo_algo.agents.base import device_data, sample_batch, sample_transitions
+
+    made = point_dataset(seed=2, episodes=30, horizon=10, images=True, n_examples=8)
+    path = laeo_data.write_dataset(
+        tmp_path / "frames.h5",
+        train=made.train,
+        val=made.val,
+        success_examples=made.success_examples,
+    )
+    mapped = laeo_data.load(path, lazy="mmap", cache_dir=tmp_path / "cache")
+    eager = laeo_data.load(path, lazy=False)
+    assert isinstance(mapped.train.images, np.memmap)
+    host = device_data(mapped.train, mapped.success_examples, use_images=True)
+    dev = device_data(eager.train, eager.success_examples, use_images=True)
+    # The frames stay in the map: nothing of the split's size is copied.
+    assert host.host_frames is not None and host.obs.shape == (0, 16, 16, 1)
+    assert dev.host_frames is None and dev.obs.shape[0] == len(eager.train.images)
+    key = jax.random.PRNGKey(3)
+    for a, b in [
+        (sample_batch(key, host, 16, 0.99), sample_batch(key, dev, 16, 0.99)),
+        (
+            jax.jit(sample_transitions, static_argnums=2)(key, host, 16),
+            sample_transitions(key, dev, 16),
+        ),
+    ]:
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    small = {"actor_hidden": (32, 32), "image_batch_size": 16, "steps_per_call": 10}
+    cfg = TINY if method == "laeo" else laeo_algo.get_config("small", method="bc", **small)
+    runs = [
+        laeo_algo.fit(d, cfg, method=method, steps=20, eval_every=0, progress=False)
+        for d in (mapped, eager)
+    ]
+    for x, y in zip(_leaves(runs[0]), _leaves(runs[1]), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_num_success_examples_selectable(ds) -> None:
     agent = laeo_algo.fit(ds, TINY, steps=10, num_success_examples=1, eval_every=0, progress=False)
     assert agent.spec.num_examples == 1

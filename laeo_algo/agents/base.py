@@ -35,7 +35,9 @@ final observation). ``k`` is drawn by inverting the CDF ``F(k) = (1 - g^k) / (1 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import mmap
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -277,10 +279,42 @@ class DeviceData:
     # (N_obs,) bool ORACLE success flags: only uploaded for td3bc_oracle (``with_success``); every
     # other method trains on data where this is None, so it cannot read them.
     success: jax.Array | None = None
+    # Memory-mapped frames that stay on the host (see :func:`device_data`): ``obs`` is then a
+    # ``(0, H, W, C)`` placeholder and each batch's frames are read from the map. A key of
+    # ``_HOST_FRAMES``, static under jit (part of the tree structure).
+    host_frames: int | None = flax.struct.field(pytree_node=False, default=None)
 
     @property
     def num_episodes(self) -> int:
         return int(self.lengths.shape[0])
+
+
+#: Memory-mapped frame arrays of :class:`DeviceData` that stay on the host, by key.
+_HOST_FRAMES: dict[int, np.ndarray] = {}
+
+
+def _gather_host_frames(key: int, rows: np.ndarray) -> np.ndarray:
+    frames = _HOST_FRAMES[key]
+    out = np.asarray(frames[np.asarray(rows, dtype=np.int64)])
+    # Drop this process's mapped pages again: a random batch touches pages all over the file,
+    # and without this the mapped pages count in RSS until the whole cache (19.6 GB for a
+    # 1x image set) is resident. They stay in the page cache, so the next read is cheap.
+    handle = getattr(frames, "_mmap", None)
+    if handle is not None and hasattr(mmap, "MADV_DONTNEED"):
+        with contextlib.suppress(OSError, ValueError):
+            handle.madvise(mmap.MADV_DONTNEED)
+    return out
+
+
+def take_obs(data: DeviceData, rows: jax.Array) -> jax.Array:
+    """``data.obs[rows]``, read from the host map when the frames stay on the host."""
+    if data.host_frames is None:
+        return data.obs[rows]
+    frames = _HOST_FRAMES[data.host_frames]
+    shape = jax.ShapeDtypeStruct((*rows.shape, *frames.shape[1:]), frames.dtype)
+    return jax.pure_callback(
+        partial(_gather_host_frames, data.host_frames), shape, rows, vmap_method="sequential"
+    )
 
 
 def device_data(
@@ -301,10 +335,18 @@ def device_data(
     lengths = np.asarray(split.lengths)
     if lengths.min(initial=1) < 1:
         raise ValueError("every episode needs at least one action for hindsight sampling")
+    host_frames = None
     if use_images:
         if split.images is None or examples.images is None:
             raise ValueError("image training needs images in the split and in the success examples")
-        obs = np.asarray(split.images, dtype=np.uint8)
+        if isinstance(split.images, np.memmap) and split.images.dtype == np.uint8:
+            # A memory-mapped split (``load(..., lazy="mmap")``, or "auto" when the frames
+            # do not fit in memory) stays mapped: each batch's frames are read from the map.
+            host_frames = id(split.images)
+            _HOST_FRAMES[host_frames] = split.images
+            obs = np.zeros((0, *split.images.shape[1:]), np.uint8)
+        else:
+            obs = np.asarray(split.images, dtype=np.uint8)
         ex = np.asarray(examples.images, dtype=np.uint8)
     else:
         obs = np.asarray(split.observations, dtype=np.float32)
@@ -328,6 +370,7 @@ def device_data(
         act_starts=jnp.asarray(split.act_starts, dtype=jnp.int32),
         examples=jnp.asarray(ex),
         success=success,
+        host_frames=host_frames,
     )
 
 
@@ -379,9 +422,9 @@ def sample_batch(
     k = sample_offsets(k_f, length - t, discount)
     obs_i = data.obs_starts[ep] + t
     return Batch(
-        obs=data.obs[obs_i],
+        obs=take_obs(data, obs_i),
         actions=data.actions[data.act_starts[ep] + t],
-        future=data.obs[obs_i + k],
+        future=take_obs(data, obs_i + k),
         episode=ep,
         offset=k,
     )
@@ -414,8 +457,8 @@ def sample_transitions(key: jax.Array, data: DeviceData, batch: int) -> Transiti
     t = jax.random.randint(k_t, (batch,), 0, data.lengths[ep])
     obs_i = data.obs_starts[ep] + t
     return Transitions(
-        obs=data.obs[obs_i],
+        obs=take_obs(data, obs_i),
         actions=data.actions[data.act_starts[ep] + t],
-        next_obs=data.obs[obs_i + 1],
+        next_obs=take_obs(data, obs_i + 1),
         next_success=None if data.success is None else data.success[obs_i + 1],
     )
