@@ -269,8 +269,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from laeo_data.dataset import DatasetError
 
     # Recipes and builds report problems with KeyError, ValueError, RuntimeError or OSError (a
-    # band check, a bad recipe file, a disk); ImportError: an optional extra is not installed.
-    runtime = (DatasetError, ImportError, KeyError, ValueError, RuntimeError, OSError)
+    # band check, a bad recipe file, a disk); ImportError: an optional extra is not installed;
+    # MemoryError: a build that cannot fit in memory, refused up front.
+    runtime = (DatasetError, ImportError, KeyError, ValueError, RuntimeError, OSError, MemoryError)
     return run_command("laeo-data", args, runtime)
 
 

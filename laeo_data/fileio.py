@@ -153,3 +153,17 @@ def atomic_write(
             handle.write(data.encode() if isinstance(data, str) else data)
         handle.flush()
     return target
+
+
+def available_ram() -> int:
+    """Bytes of memory available to new allocations now (``MemAvailable``), 0 if unknown."""
+    try:
+        import psutil
+
+        return int(psutil.virtual_memory().available)
+    except ImportError:  # pragma: no cover - psutil is a common dependency but optional here
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    return 0  # pragma: no cover

@@ -294,3 +294,19 @@ def test_import_minari_unwritable_output_is_found_first(root, tmp_path, capsys):
     assert status == 1
     assert_one_line_error(err, "cannot open Minari dataset 'laeo/never_made-v0'")
     assert not (tmp_path / "out-v1.h5").exists()
+
+
+def test_a_render_build_too_big_for_memory_is_refused_up_front(tmp_path, monkeypatch, capsys):
+    from laeo_data import fileio, recipes
+    from laeo_data.cli import main as data_main
+
+    monkeypatch.setattr(fileio, "available_ram", lambda: 8 * 10**9)
+    with pytest.raises(MemoryError, match="1,594,821 frames"):
+        recipes.build("fetch_push_image_medium", root=tmp_path, progress=False)
+    assert not (tmp_path / recipes.get_recipe("fetch_push_image_medium").file_name).exists()
+    monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
+    assert data_main(["build", "fetch_push_image_medium"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "39 GB" in err[0] and "8 GB available" in err[0], err
+    # A set that fits is not refused by the check.
+    recipes._check_render_memory(recipes.get_recipe("fetch_push_image_0.1x"), 3966)

@@ -208,16 +208,7 @@ def _build_npy_cache(path: Path, dataset: str, target: Path) -> None:
 
 
 def _available_ram() -> int:
-    try:
-        import psutil
-
-        return int(psutil.virtual_memory().available)
-    except ImportError:  # pragma: no cover - psutil is a common dependency but optional here
-        with open("/proc/meminfo") as handle:
-            for line in handle:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    return 0  # pragma: no cover
+    return fileio.available_ram()
 
 
 def _choose_lazy(lazy: bool | str, image_bytes: int, path: Path, cache_dir: Path | None) -> str:
