@@ -24,6 +24,7 @@ import numpy as np
 from laeo_data import collect, fileio, paths
 from laeo_data.dataset import Split, SuccessExamples
 from laeo_data.rollout import EXPERT_SEED_OFFSET
+from laeo_data.shards import FRAMES_PER_EPISODE, check_render_memory
 from laeo_data.versions import __version__, gl_versions, package_versions
 
 SMALL_SUFFIX = "_small"
@@ -521,7 +522,7 @@ def _build_render(recipe: Recipe, runner: _Runner):
     if source.kind != "collect":
         raise ValueError(f"{recipe.name}: render_from must name a 'collect' recipe")
     episodes = recipe.episodes or source.episodes
-    _check_render_memory(recipe, episodes)
+    check_render_memory(f"{recipe.name} v{recipe.version}", episodes)
     # Named after the image recipe for progress bars and messages; seeds come from the source.
     source = replace(
         source, name=recipe.name, episodes=episodes, shard_episodes=recipe.shard_episodes
@@ -536,29 +537,6 @@ def _build_render(recipe: Recipe, runner: _Runner):
     rows = train.obs_starts[examples.source_episode] + examples.source_step
     examples = replace(examples, images=splits["train"].images[rows])
     return splits["train"], splits["val"], examples, judged + "; images re-rendered", streams
-
-
-#: Bytes of one rendered frame (64 x 64 RGB) and how many copies of all frames a render build
-#: holds at its peak (the rendered shards, then the split arrays assembled from them).
-FRAME_BYTES = 64 * 64 * 3
-RENDER_COPIES = 2
-#: Frames of one 50-step episode (also the render shards' sizing unit).
-FRAMES_PER_EPISODE = 51
-
-
-def _check_render_memory(recipe: Recipe, episodes: int) -> None:
-    """Refuse up front a render build whose frames cannot fit in memory (rather than be killed
-    by the kernel an hour in): a render build holds every frame in RAM while assembling."""
-    frames = episodes * FRAMES_PER_EPISODE
-    need = RENDER_COPIES * frames * FRAME_BYTES
-    have = fileio.available_ram()
-    if have and need > have:
-        raise MemoryError(
-            f"{recipe.name} v{recipe.version}: building it holds its {frames:,} frames in memory "
-            f"about {RENDER_COPIES} times over ({need / 1e9:.0f} GB), and this machine has "
-            f"{have / 1e9:.0f} GB available. Build it on a machine with more memory, or use a "
-            "smaller set of the same stream (e.g. the 0.1x variant)."
-        )
 
 
 def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.ndarray:
@@ -576,8 +554,8 @@ def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.nd
         )
         for lo, hi in ranges
     ]
-    shards = runner.run(jobs, subdir, f"{recipe.name}: rendering", unit="frame")
-    return np.concatenate([s["images"] for s in shards])
+    rendered = runner.run(jobs, subdir, f"{recipe.name}: rendering", unit="frame")
+    return np.concatenate([s["images"] for s in rendered])
 
 
 #: Recipe keys written after a build from its measurements (left out of v2 files' metadata).

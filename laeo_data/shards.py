@@ -88,6 +88,29 @@ class RenderJob:
 Job = CollectJob | RenderJob
 
 
+#: Bytes of one rendered frame (64 x 64 RGB) and how many copies of all frames a render build
+#: holds at its peak (the rendered shards, then the split arrays assembled from them).
+FRAME_BYTES = 64 * 64 * 3
+RENDER_COPIES = 2
+#: Frames of one 50-step episode (also the render shards' sizing unit).
+FRAMES_PER_EPISODE = 51
+
+
+def check_render_memory(what: str, episodes: int) -> None:
+    """Refuse up front a render build whose frames cannot fit in memory (rather than be killed
+    by the kernel an hour in): a render build holds every frame in RAM while assembling."""
+    frames = episodes * FRAMES_PER_EPISODE
+    need = RENDER_COPIES * frames * FRAME_BYTES
+    have = fileio.available_ram()
+    if have and need > have:
+        raise MemoryError(
+            f"{what}: building it holds its {frames:,} frames in memory about {RENDER_COPIES} "
+            f"times over ({need / 1e9:.0f} GB), and this machine has {have / 1e9:.0f} GB "
+            "available. Build it on a machine with more memory, or use a smaller set of the "
+            "same stream (e.g. the 0.1x variant)."
+        )
+
+
 def ShardJob(  # named like the class it replaced: ShardJob("collect", ...) keeps working
     kind: str,
     env_id: str,

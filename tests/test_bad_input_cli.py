@@ -297,7 +297,7 @@ def test_import_minari_unwritable_output_is_found_first(root, tmp_path, capsys):
 
 
 def test_a_render_build_too_big_for_memory_is_refused_up_front(tmp_path, monkeypatch, capsys):
-    from laeo_data import fileio, recipes
+    from laeo_data import fileio, recipes, shards
     from laeo_data.cli import main as data_main
 
     monkeypatch.setattr(fileio, "available_ram", lambda: 8 * 10**9)
@@ -309,4 +309,4 @@ def test_a_render_build_too_big_for_memory_is_refused_up_front(tmp_path, monkeyp
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "39 GB" in err[0] and "8 GB available" in err[0], err
     # A set that fits is not refused by the check.
-    recipes._check_render_memory(recipes.get_recipe("fetch_push_image_0.1x"), 3966)
+    shards.check_render_memory("fetch_push_image_0.1x", 3966)
