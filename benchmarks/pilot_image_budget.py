@@ -136,12 +136,12 @@ def summary(records: list[dict]) -> str:
     ]
     for (method, steps), rs in sorted(rows.items()):
         rates = np.array([r["success_rate"] for r in rs])
-        se = rates.std(ddof=1) / np.sqrt(len(rates)) if len(rates) > 1 else float("nan")
+        se = f"{rates.std(ddof=1) / np.sqrt(len(rates)):.1%}" if len(rates) > 1 else "-"
         accs = [r["critic_acc"] for r in rs if r["critic_acc"] is not None]
         acc = f"{np.mean(accs):.2f}" if accs else "-"
         per = " / ".join(f"{r['success_rate']:.0%}" for r in sorted(rs, key=lambda r: r["seed"]))
         lines.append(
-            f"| {method} | {steps:,} | {len(rs)} | {rates.mean():.1%} ± {se:.1%} | {acc} | {per} |"
+            f"| {method} | {steps:,} | {len(rs)} | {rates.mean():.1%} ± {se} | {acc} | {per} |"
         )
     return "\n".join(lines)
 
