@@ -169,10 +169,8 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
         run_experiments(["random_x"], "tiny", tmp_path, data_root=built_root, progress=False)
     monkeypatch.setattr(runner_mod, "run_fit", lambda *a, **k: pytest.fail("retrained"))
     run_experiments(["benchmark"], "tiny", tmp_path, data_root=built_root, progress=False)
-    for n, p in paths.items():  # put the file back as it was, for the report below
-        if n == "random_x":
-            payload["records"] = before[n]
-            p.write_text(json.dumps(payload))
+    payload["records"] = before["random_x"]  # the file as it was, for the report below
+    paths["random_x"].write_text(json.dumps(payload))
     # The report renders every experiment, deterministically.
     (tmp_path / "README.md").write_text(
         "x\n<!-- results:tiny:begin -->\n<!-- results:tiny:end -->\n"

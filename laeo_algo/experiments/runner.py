@@ -24,7 +24,6 @@ from laeo_algo.experiments.specs import (
     Cell,
     EvalTarget,
     Scale,
-    is_image_dataset,
     policy_kind,
 )
 from laeo_algo.parallel import imap_parallel
@@ -247,11 +246,20 @@ def _load_records(out: Path, scale: str) -> dict[str, dict[str, Any]]:
     return known
 
 
-def _same_build(record: dict[str, Any], built: dict[str, str]) -> bool:
-    """Whether a record on disk was measured on the dataset build in place now (its content
-    sha256): a record from another build of a dataset is recomputed, not reused."""
-    sha = built.get(record.get("dataset", ""))
-    return sha is None or record.get("dataset_sha256") == sha
+def _missing(
+    cell: Cell, scale: Scale, known: dict[str, dict[str, Any]], sha: str | None
+) -> list[EvalTarget]:
+    """The evaluations of ``cell`` with no record measured on the dataset build in place
+    (content sha256 ``sha``; ``None``: not built, so no record counts). A record from another
+    build of the dataset is recomputed, not reused."""
+    fk = cell.fit_key(scale)
+    return [
+        t
+        for t in cell.evals
+        if sha is None
+        or (rec := known.get(record_key(fk, t, scale))) is None
+        or rec.get("dataset_sha256") != sha
+    ]
 
 
 def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) -> dict[str, Any]:
@@ -326,17 +334,15 @@ def run_experiments(
         }
     )
     built = {name: content_hash(_dataset_path(name, root, progress=progress)) for name in datasets}
-    done = {} if force else {k: r for k, r in known.items() if _same_build(r, built)}
 
     # One unit per distinct training run: its first cell and the union of evaluations needed.
     units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
     for cells in cells_of.values():
         for cell in cells or []:
-            fk = cell.fit_key(sc)
-            missing = [t for t in cell.evals if record_key(fk, t, sc) not in done]
+            missing = list(cell.evals) if force else _missing(cell, sc, known, built[cell.dataset])
             if not missing:
                 continue
-            targets = units.setdefault(fk, (cell, []))[1]
+            targets = units.setdefault(cell.fit_key(sc), (cell, []))[1]
             targets.extend(t for t in missing if t not in targets)
     env_info = _environment()
 
@@ -418,34 +424,35 @@ def plan(
     seen_fits: set[str] = set()
     seen_builds: set[str] = set()
     lines = [f"plan for scale {scale!r} ({sc.description}); results in {out}"]
+    recipe_of: dict[str, Any] = {}
+    sha_of: dict[str, str | None] = {}  # content sha256 of the build in place, None: not built
+
+    def facts(ds: str) -> tuple[Any, str | None]:
+        if ds not in recipe_of:
+            recipe_of[ds] = recipes.get_recipe(ds)
+            path = root / recipe_of[ds].file_name
+            sha_of[ds] = content_hash(path) if path.exists() else None
+        return recipe_of[ds], sha_of[ds]
+
     total_s = 0.0
     for name in names:
         runs, evals, seconds = 0, 0, 0.0
         builds: list[str] = []
         for cell in EXPERIMENTS[name].cells(sc):
-            image = is_image_dataset(cell.dataset)
-            fk = cell.fit_key(sc)
-            path = root / recipes.get_recipe(cell.dataset).file_name
-            # A record counts as done only if it was measured on the build in place (one not
-            # built yet may differ from the one the record was measured on).
-            sha = content_hash(path) if path.exists() else None
-            missing = [
-                t
-                for t in cell.evals
-                if (rec := known.get(record_key(fk, t, sc))) is None
-                or sha is None
-                or rec.get("dataset_sha256") != sha
-            ]
+            recipe, sha = facts(cell.dataset)
+            image = recipe.kind == "render"
+            missing = _missing(cell, sc, known, sha)
             for ds in {cell.dataset} | {t.example_dataset for t in missing if t.example_dataset}:
-                recipe = recipes.get_recipe(ds)
-                if ds not in seen_builds and not (root / recipe.file_name).exists():
+                ds_recipe, ds_sha = facts(ds)
+                if ds not in seen_builds and ds_sha is None:
                     seen_builds.add(ds)
-                    kind_image = recipe.kind == "render"
-                    t = recipe.total_episodes / PLAN_BUILD_EPISODES_PER_S[kind_image]
-                    builds.append(f"{ds} ({recipe.total_episodes:,} episodes, ~{_minutes(t)})")
+                    episodes = ds_recipe.total_episodes
+                    t = episodes / PLAN_BUILD_EPISODES_PER_S[ds_recipe.kind == "render"]
+                    builds.append(f"{ds} ({episodes:,} episodes, ~{_minutes(t)})")
                     seconds += t
             if not missing:
                 continue
+            fk = cell.fit_key(sc)
             if fk not in seen_fits:
                 seen_fits.add(fk)
                 runs += 1
