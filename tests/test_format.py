@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import laeo_data
+from laeo_data import fileio, hub, paths
 from laeo_data import format as fmt
-from laeo_data import hub, paths
 from laeo_data.dataset import (
     DatasetError,
     Split,
@@ -25,7 +25,6 @@ from laeo_data.dataset import (
     concat_episodes,
     merge_splits,
 )
-from laeo_data.format import reader
 
 
 def make_episodes(
@@ -622,7 +621,7 @@ def test_lazy_matches_eager(tmp_path, mode):
 def test_lazy_auto_picks_by_ram(tmp_path, monkeypatch):
     path, *_ = write(tmp_path / "img-v1.h5", image=(6, 5, 3))
     assert laeo_data.load(path, quiet=True).metadata["lazy_mode"] == "eager"
-    monkeypatch.setattr(reader, "_available_ram", lambda: 100)
+    monkeypatch.setattr(fileio, "available_ram", lambda: 100)
     ds = laeo_data.load(path, quiet=True, cache_dir=tmp_path / "cache")
     assert ds.metadata["lazy_mode"] in ("mmap", "chunked")
     state_path, *_ = write(tmp_path / "state-v1.h5")

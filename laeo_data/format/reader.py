@@ -207,10 +207,6 @@ def _build_npy_cache(path: Path, dataset: str, target: Path) -> None:
                     out.write(np.ascontiguousarray(block, dtype=ds.dtype).tobytes())
 
 
-def _available_ram() -> int:
-    return fileio.available_ram()
-
-
 def _choose_lazy(lazy: bool | str, image_bytes: int, path: Path, cache_dir: Path | None) -> str:
     """Resolve the ``lazy`` argument to ``"eager"``, ``"chunked"`` or ``"mmap"``."""
     if lazy in (False, "eager", "none"):
@@ -221,7 +217,7 @@ def _choose_lazy(lazy: bool | str, image_bytes: int, path: Path, cache_dir: Path
         raise ValueError(
             f"lazy must be 'auto', True, False, 'eager', 'chunked' or 'mmap', not {lazy!r}"
         )
-    if lazy == "auto" and image_bytes <= AUTO_LAZY_RAM_FRACTION * _available_ram():
+    if lazy == "auto" and image_bytes <= AUTO_LAZY_RAM_FRACTION * fileio.available_ram():
         return "eager"
     # Memory-mapping an uncompressed cache is ~free per sample; chunked reads decompress 32 frames
     # per index. Prefer the cache when the disk has room for it (plus 5% headroom).
