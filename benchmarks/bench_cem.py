@@ -27,15 +27,13 @@ from typing import Any
 
 import jax
 import numpy as np
+from load_note import load_record
 
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.api import Agent
 from laeo_algo.cem import CEMConfig, CEMPolicy, cem_action, cem_maximize
 from laeo_algo.registry import get_config
-
-#: The machine's load before this benchmark started anything (the note says idle or shared).
-LOAD_AT_START = os.getloadavg()
 
 RESULTS = Path(__file__).parent / "results" / "bench_cem.json"
 
@@ -132,14 +130,7 @@ def main() -> None:
                 "backend": jax.default_backend(),
                 "devices": [str(d) for d in jax.devices()],
                 "cpu_count": os.cpu_count(),
-                "load_average": os.getloadavg(),
-                "load_average_at_start": LOAD_AT_START,
-                "note": (
-                    "idle at the start"
-                    if LOAD_AT_START[0] < 0.5 * (os.cpu_count() or 1)
-                    else "shared machine"
-                )
-                + ": ratios are side by side (interleaved calls)",
+                **load_record(),
                 "platform": platform.platform(),
                 "jax": jax.__version__,
             },

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import json
 import os
 import statistics
@@ -139,38 +140,48 @@ def timed(fn, repeats: int) -> tuple[float, list[float]]:
     return statistics.median(times), times
 
 
-_CHILD = r"""
-import json, resource, sys, time
-import numpy as np
-import laeo_data
-
-def status():
-    # VmHWM (peak RSS of this process image). ru_maxrss would do, but Linux carries the
-    # parent's peak over fork+exec into it, and the parent holds the benchmark data.
+def proc_status(pid: int | str = "self") -> dict[str, float]:
+    """Memory of a process in MB from ``/proc/PID/status``: VmHWM (peak RSS of this process
+    image; ``ru_maxrss`` would do, but Linux carries the parent's peak over fork+exec into it,
+    and the parent holds the benchmark data), VmRSS, RssAnon and RssFile. The child scripts
+    below run this same function (:data:`_PRELUDE`)."""
     out = {}
-    with open("/proc/self/status") as f:
+    with open(f"/proc/{pid}/status") as f:
         for line in f:
             key, _, value = line.partition(":")
             if key in ("VmHWM", "VmRSS", "RssAnon", "RssFile"):
                 out[key] = int(value.split()[0]) / 1024
     return out
 
+
+#: Source every child script starts with: :func:`proc_status`.
+_PRELUDE = inspect.getsource(proc_status)
+
+
+_CHILD = (
+    _PRELUDE
+    + r"""
+import json, resource, sys, time
+import numpy as np
+import laeo_data
+
+
 path, mode, batches, batch = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-base = status()["VmHWM"]
+base = proc_status()["VmHWM"]
 t = time.perf_counter()
 ds = laeo_data.load(path, lazy=mode, quiet=True, sim_state=False)
 load_s = time.perf_counter() - t
 rng = np.random.default_rng(0)
 images = ds.train.images
 t = time.perf_counter()
-peak_anon = status()["RssAnon"]
+peak_anon = proc_status()["RssAnon"]
 for _ in range(batches):
     idx = rng.integers(0, len(images), batch)
     x = images[idx]
     assert x.shape == (batch, *images.shape[1:])
-    peak_anon = max(peak_anon, status()["RssAnon"])
+    peak_anon = max(peak_anon, proc_status()["RssAnon"])
 sample_s = (time.perf_counter() - t) / batches
-end = status()
+end = proc_status()
 print(json.dumps(dict(mode=mode, load_s=load_s, sample_batch_s=sample_s,
                       peak_rss_mb=end["VmHWM"], import_rss_mb=base,
                       end_rss_anon_mb=end["RssAnon"], end_rss_file_mb=end["RssFile"],
@@ -178,6 +189,7 @@ print(json.dumps(dict(mode=mode, load_s=load_s, sample_batch_s=sample_s,
                       ru_maxrss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                       lazy_mode=ds.metadata["lazy_mode"])))
 """
+)
 
 
 def measure_memory(path: Path, mode: str, batches: int, batch: int) -> dict:
@@ -199,25 +211,19 @@ def measure_memory(path: Path, mode: str, batches: int, batch: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-_CHILD_1X = r"""
+_CHILD_1X = (
+    _PRELUDE
+    + r"""
 import json, mmap, os, sys, time
 import numpy as np
 import laeo_data
 
-def status():
-    out = {}
-    with open("/proc/self/status") as f:
-        for line in f:
-            key, _, value = line.partition(":")
-            if key in ("VmHWM", "VmRSS", "RssAnon", "RssFile"):
-                out[key] = int(value.split()[0]) / 1024
-    return out
 
 path, steps, batch, release = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 t = time.perf_counter()
 ds = laeo_data.load(path, lazy="mmap", quiet=True, sim_state=False)
 load_s = time.perf_counter() - t
-after_load = status()
+after_load = proc_status()
 split = ds.train
 images, lengths, starts = split.images, np.asarray(split.lengths), np.asarray(split.obs_starts)
 rng = np.random.default_rng(0)
@@ -243,44 +249,40 @@ for step in range(steps):
     assert obs.shape == future.shape == (batch, 64, 64, 3)
     if release > 0 and (step + 1) % release == 0:
         images._mmap.madvise(mmap.MADV_DONTNEED)  # drop this process's mapped pages
-    now = status()
+    now = proc_status()
     for key in ("RssAnon", "RssFile", "VmRSS"):
         peak[key] = max(peak[key], now[key])
 step_s = (time.perf_counter() - t) / steps
-end = status()
+end = proc_status()
 print(json.dumps(dict(frames=int(len(images)), load_s=load_s, step_ms=1e3 * step_s,
                       batch_rows=batch, steps=steps, release_every=release,
                       peak_rss_mb=end["VmHWM"], after_load_rss_mb=after_load["VmRSS"],
                       peak_anon_mb=peak["RssAnon"], peak_file_mb=peak["RssFile"],
                       lazy_mode=ds.metadata["lazy_mode"])))
 """
+)
 
 
-_CHILD_FIT = r"""
+_CHILD_FIT = (
+    _PRELUDE
+    + r"""
 import json, sys, time
 import laeo_algo, laeo_data
 
-def status():
-    out = {}
-    with open("/proc/self/status") as f:
-        for line in f:
-            key, _, value = line.partition(":")
-            if key in ("VmHWM", "VmRSS", "RssAnon", "RssFile"):
-                out[key] = int(value.split()[0]) / 1024
-    return out
 
 path, steps = sys.argv[1], int(sys.argv[2])
 ds = laeo_data.load(path, lazy="mmap", quiet=True, sim_state=False)
-after_load = status()
+after_load = proc_status()
 t = time.perf_counter()
 agent = laeo_algo.fit(ds, "small", steps=steps, eval_every=0, progress=False)
 fit_s = time.perf_counter() - t
-end = status()
+end = proc_status()
 print(json.dumps(dict(frames=int(len(ds.train.images)), steps=steps, fit_s=fit_s,
                       steps_per_s=agent.log.steps_per_second, lazy_mode=ds.metadata["lazy_mode"],
                       peak_rss_mb=end["VmHWM"], after_load_rss_mb=after_load["VmRSS"],
                       end_anon_mb=end["RssAnon"], end_file_mb=end["RssFile"])))
 """
+)
 
 #: The fit child is killed above this RSS (MB), so a regression cannot take the machine down.
 FIT_RSS_LIMIT_MB = 8_000
@@ -297,7 +299,7 @@ def _fit_from_mmap(path: Path, steps: int) -> dict:
     peak = 0.0
     while child.poll() is None:
         with contextlib.suppress(OSError, KeyError):
-            peak = max(peak, _status_of(child.pid)["VmHWM"])
+            peak = max(peak, proc_status(child.pid)["VmHWM"])
         if peak > FIT_RSS_LIMIT_MB:
             child.kill()
             child.wait()
@@ -307,16 +309,6 @@ def _fit_from_mmap(path: Path, steps: int) -> dict:
     if child.returncode:
         raise SystemExit(f"the fit child failed with exit code {child.returncode}")
     return json.loads(out.strip().splitlines()[-1])
-
-
-def _status_of(pid: int) -> dict[str, float]:
-    out = {}
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            key, _, value = line.partition(":")
-            if key in ("VmHWM", "RssAnon", "RssFile"):
-                out[key] = int(value.split()[0]) / 1024
-    return out
 
 
 def synthetic_episodes(first: int, episodes: int):
@@ -384,7 +376,7 @@ def memory_1x(
     peak_build = 0.0
     while build.poll() is None:
         with contextlib.suppress(OSError):
-            peak_build = max(peak_build, _status_of(build.pid)["VmHWM"])
+            peak_build = max(peak_build, proc_status(build.pid)["VmHWM"])
         time.sleep(0.5)
     build.communicate()
     cache_s = time.perf_counter() - t

@@ -32,15 +32,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from load_note import load_record
 
 from laeo_algo.agents.base import DataSpec, DeviceData
 from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.parallel import run_parallel
 from laeo_algo.registry import get_config
 from laeo_algo.train import run_steps
-
-#: The machine's load before this benchmark started anything (the note says idle or shared).
-LOAD_AT_START = os.getloadavg()
 
 RESULTS = Path(__file__).parent / "results" / "bench_train.json"
 DTYPES = ("float32", "bfloat16")
@@ -330,14 +328,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
         "platform": platform.platform(),
-        "load_average": os.getloadavg(),
-        "load_average_at_start": LOAD_AT_START,
-        "note": (
-            "idle at the start"
-            if LOAD_AT_START[0] < 0.5 * (os.cpu_count() or 1)
-            else "shared machine"
-        )
-        + ": ratios are side by side (interleaved calls)",
+        **load_record(),
         "cases": rows,
         "jobs": jobs,
     }
