@@ -168,6 +168,7 @@ def imap_parallel(
     ]
     main = threading.current_thread() is threading.main_thread()
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None
+    finished = False
     try:
         with _spawn_environment():
             for p in procs:
@@ -193,8 +194,13 @@ def imap_parallel(
                 raise WorkerError(index, payload)
             pending -= 1
             yield index, payload
+        finished = True
     finally:
         started = [p for p in procs if p.pid is not None]
+        # Done: the workers exit on their sentinels, so let them (terminating one that holds
+        # a queue's lock leaks its semaphore). Otherwise stop them now.
+        for p in started if finished else []:
+            p.join(timeout=10)
         for p in started:
             if p.is_alive():
                 p.terminate()

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
+from multiprocessing.context import SpawnProcess
 
 import pytest
 
@@ -81,3 +83,25 @@ def test_workers_run_jax() -> None:
 def test_args_must_be_tuples() -> None:
     with pytest.raises(TypeError, match=r"write \(3,\) for one argument"):
         run_parallel(_square_and_env, [3], jobs=2)  # type: ignore[list-item]
+
+
+@pytest.mark.skipif(len(available_cores()) < 2, reason="needs 2 cores to spawn 2 workers")
+def test_finished_workers_exit_on_their_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Workers that finished their jobs exit on their sentinels instead of being terminated
+    # (terminating one that holds a queue's lock leaks its semaphore).
+    terminated: list[str] = []
+    original = SpawnProcess.terminate
+
+    def record(self: SpawnProcess) -> None:
+        terminated.append(self.name)
+        original(self)
+
+    monkeypatch.setattr(SpawnProcess, "terminate", record)
+    for _ in range(3):
+        assert len(run_parallel(os.getpid, [()] * 4, jobs=2)) == 4
+        assert not mp.active_children()
+    assert terminated == []
+    # A failing job still stops the other worker at once.
+    with pytest.raises(WorkerError):
+        run_parallel(_fail_on, [(0, 0), (1, 0)], jobs=2)
+    assert not mp.active_children()
