@@ -172,14 +172,14 @@ def bench_case(name: str, seconds: float) -> list[dict[str, Any]]:
     return rows
 
 
-def train_seed(seed: int, steps: int) -> float:
+def train_seed(seed: int, steps: int, dtype: str = "float32") -> float:
     """Train one small-state LAEO seed for ``steps`` steps (synthetic data); returns seconds.
 
     Top level so that :func:`run_parallel` workers can import it.
     """
     t0 = time.perf_counter()
     data = synthetic_data(False, seed=seed)
-    cfg = get_config("small")
+    cfg = get_config("small", compute_dtype=dtype)
     agent = LAEOAgent(cfg, DataSpec.from_data(data))
     state = agent.init(jax.random.PRNGKey(seed))
     for _ in range(steps // cfg.steps_per_call):
@@ -188,20 +188,40 @@ def train_seed(seed: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
-def bench_jobs(steps: int, seeds: int = 2) -> dict[str, Any]:
+def bench_jobs(steps: int, seeds: int = 2, dtype: str = "float32") -> dict[str, Any]:
     """Seeds per hour of ``seeds`` small-state runs: in this process vs worker processes."""
-    out: dict[str, Any] = {"steps_per_seed": steps, "seeds": seeds, "preset": "small"}
-    args = [(s, steps) for s in range(seeds)]
+    out: dict[str, Any] = {
+        "steps_per_seed": steps,
+        "seeds": seeds,
+        "preset": "small",
+        "compute_dtype": dtype,
+    }
+    args = [(s, steps, dtype) for s in range(seeds)]
     for label, jobs, pin in (("jobs1", 1, True), ("jobs2", 2, True), ("jobs2_unpinned", 2, False)):
         t0 = time.perf_counter()
         run_parallel(train_seed, args, jobs, pin=pin)
         wall = time.perf_counter() - t0
-        out[label] = {"wall_s": wall, "seeds_per_hour": seeds * 3600 / wall}
+        out[label] = {
+            "wall_s": wall,
+            "seeds_per_hour": seeds * 3600 / wall,
+            # one run's rate while the others run beside it, start-up and compilation included
+            "steps_per_s_per_run": steps * seeds / wall / min(jobs, seeds),
+        }
     out["jobs2_vs_jobs1"] = out["jobs2"]["seeds_per_hour"] / out["jobs1"]["seeds_per_hour"]
     out["unpinned_vs_jobs1"] = (
         out["jobs2_unpinned"]["seeds_per_hour"] / out["jobs1"]["seeds_per_hour"]
     )
     return out
+
+
+def print_jobs(jobs: dict[str, Any]) -> None:
+    print(
+        f"\n{jobs['seeds']} small-state seeds x {jobs['steps_per_seed']} steps: "
+        f"--jobs 1 {jobs['jobs1']['seeds_per_hour']:.0f} seeds/h, "
+        f"--jobs 2 {jobs['jobs2']['seeds_per_hour']:.0f} seeds/h "
+        f"({jobs['jobs2_vs_jobs1']:.2f}x), unpinned 2 workers "
+        f"{jobs['jobs2_unpinned']['seeds_per_hour']:.0f} seeds/h ({jobs['unpinned_vs_jobs1']:.2f}x)"
+    )
 
 
 LEARNING_RESULTS = Path(__file__).parent / "results" / "bench_train_learning.json"
@@ -260,8 +280,25 @@ def main() -> None:
         "--only", nargs="*", choices=sorted(CASES), help="cases to run (default: all default cases)"
     )
     ap.add_argument("--seconds", type=float, default=20.0, help="timed seconds per case and dtype")
-    ap.add_argument("--jobs-steps", type=int, default=3000, help="steps per seed of --jobs runs")
+    ap.add_argument(
+        "--jobs-steps",
+        type=int,
+        default=10_000,
+        help="steps per seed of --jobs runs (long enough that start-up and compilation, "
+        "single-threaded in a worker, do not dominate)",
+    )
     ap.add_argument("--no-jobs", action="store_true", help="skip the --jobs 1 vs 2 measurement")
+    ap.add_argument(
+        "--jobs-dtype",
+        choices=DTYPES,
+        default="float32",
+        help="compute dtype of the --jobs runs (the cpu reproduction scale uses bfloat16)",
+    )
+    ap.add_argument(
+        "--jobs-only",
+        action="store_true",
+        help="only the --jobs measurement, stored into the existing JSON's 'jobs' entry",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument(
         "--learning",
@@ -281,6 +318,15 @@ def main() -> None:
         LEARNING_RESULTS.write_text(json.dumps(res, indent=1))
         print(f"wrote {LEARNING_RESULTS}")
         return
+    if args.jobs_only:
+        jobs = bench_jobs(args.jobs_steps, dtype=args.jobs_dtype)
+        print_jobs(jobs)
+        report = json.loads(args.out.read_text()) if args.out.exists() else {}
+        key = "jobs" if args.jobs_dtype == "float32" else f"jobs_{args.jobs_dtype}"
+        report[key] = {**jobs, **load_record()}
+        args.out.write_text(json.dumps(report, indent=2))
+        print(f"\nwrote the jobs entry of {args.out}")
+        return
     peaks = {dt: matmul_peak(dt) for dt in DTYPES}
     rows = []
     for name in args.only or DEFAULT:
@@ -295,7 +341,7 @@ def main() -> None:
         peaks[dt] = max(peaks[dt], matmul_peak(dt))
     for r in rows:
         r["fraction_of_peak"] = r["gflop_per_s"] / peaks[r["dtype"]]
-    jobs = None if args.no_jobs else bench_jobs(args.jobs_steps)
+    jobs = None if args.no_jobs else bench_jobs(args.jobs_steps, dtype=args.jobs_dtype)
     print(
         f"\nmatmul peaks (2048^3, best of runs): f32 {peaks['float32']:.0f} GFLOP/s, "
         f"bf16-in/f32-out {peaks['bfloat16']:.0f} GFLOP/s; {os.cpu_count()} CPUs, "
@@ -314,13 +360,7 @@ def main() -> None:
             f"{r['gflop_per_s']:>8.1f} {100 * r['fraction_of_peak']:>6.1f}% {r['compile_s']:>9.1f}"
         )
     if jobs:
-        print(
-            f"\n{jobs['seeds']} small-state seeds x {jobs['steps_per_seed']} steps: "
-            f"--jobs 1 {jobs['jobs1']['seeds_per_hour']:.0f} seeds/h, "
-            f"--jobs 2 {jobs['jobs2']['seeds_per_hour']:.0f} seeds/h "
-            f"({jobs['jobs2_vs_jobs1']:.2f}x), unpinned 2 workers "
-            f"{jobs['jobs2_unpinned']['seeds_per_hour']:.0f} seeds/h ({jobs['unpinned_vs_jobs1']:.2f}x)"
-        )
+        print_jobs(jobs)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "peak_gflop_per_s": peaks,
