@@ -192,7 +192,16 @@ def _reproduce(args: argparse.Namespace) -> None:
     if args.plan:
         from laeo_algo.experiments.runner import plan
 
-        print(plan(names, args.scale, args.out, data_root=args.data_dir))
+        print(
+            plan(
+                names,
+                args.scale,
+                args.out,
+                data_root=args.data_dir,
+                groups=args.rows,
+                jobs=args.jobs,
+            )
+        )
         return
     paths = run_experiments(
         names,
@@ -202,6 +211,7 @@ def _reproduce(args: argparse.Namespace) -> None:
         force=args.force,
         data_root=args.data_dir,
         progress=not args.no_progress,
+        groups=args.rows,
     )
     for path in write_report(args.out, args.scale):
         print(f"wrote {path}")
@@ -300,6 +310,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="docs/results", help="results folder (SCALE/NAME.json)")
     r.add_argument("--jobs", type=positive, default=1, help="training runs at once (processes)")
     r.add_argument("--force", action="store_true", help="rerun cells that have results")
+    r.add_argument(
+        "--rows",
+        nargs="+",
+        default=None,
+        metavar="ROW",
+        help="only these table rows (e.g. FetchReach FetchPush), to run a long reproduction in "
+        "chunks; the results files keep every row",
+    )
     r.add_argument(
         "--plan",
         action="store_true",

@@ -3,6 +3,7 @@ results regenerating their committed tables and figures byte for byte."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -14,7 +15,7 @@ from laeo_algo.experiments import EXPERIMENTS, SCALES, render, run_experiments, 
 from laeo_algo.experiments import runner as runner_mod
 from laeo_algo.experiments.report import cell_stats, experiment_table, readme_block
 from laeo_algo.experiments.runner import plan, record_key
-from laeo_algo.experiments.specs import experiment_cells
+from laeo_algo.experiments.specs import experiment_cells, is_image_dataset
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
@@ -31,22 +32,21 @@ def test_shared_runs_have_one_fit_key_and_distinct_records():
         ]
         return c.fit_key(cpu)
 
-    # The benchmark's FetchPush-image run is the examples study's "all" and the size study's 1x.
+    # The benchmark's FetchPush-image run is the examples study's "all" and the size study's
+    # 3,966-episode point (the cpu scale's FetchPush-image set is the paper's 0.1x).
     assert key("benchmark", "FetchPush-image") == key("success_examples", "all")
-    assert key("benchmark", "FetchPush-image") == key("dataset_size", "1x")
+    assert key("benchmark", "FetchPush-image") == key("dataset_size", "3,966 episodes (0.1x)")
     assert key("success_examples", "1") != key("success_examples", "all")
     assert key("benchmark", "FetchPush") != key("benchmark", "FetchPush", seed=1)
-    # The multitask study plans over RandomX LAEO critics. At the paper scale they are the
-    # RandomX study's runs (same fit, other records); the cpu scale trains them longer.
-    rx = next(c for c in cells if c.experiment == "random_x" and c.method == "laeo")
-    mt = next(c for c in cells if c.experiment == "multitask" and c.seed == rx.seed)
-    assert mt.steps(cpu) == cpu.cem_critic_steps != rx.steps(cpu) == cpu.state_steps
-    assert rx.fit_key(cpu) != mt.fit_key(cpu)
-    paper = SCALES["paper"]
-    paper_cells = experiment_cells(["random_x", "multitask"], paper)
-    rx_p = next(c for c in paper_cells if c.experiment == "random_x" and c.method == "laeo")
-    mt_p = next(c for c in paper_cells if c.experiment == "multitask" and c.seed == rx_p.seed)
-    assert rx_p.fit_key(paper) == mt_p.fit_key(paper)
+    # The multitask study plans over RandomX LAEO critics: the RandomX study's runs (same fit,
+    # other records), unless the scale trains the critics CEM plans over longer.
+    longer = dataclasses.replace(cpu, cem_critic_steps=12_000)
+    for scale, shared in ((cpu, True), (SCALES["paper"], True), (longer, False)):
+        both = experiment_cells(["random_x", "multitask"], scale)
+        rx = next(c for c in both if c.experiment == "random_x" and c.method == "laeo")
+        mt = next(c for c in both if c.experiment == "multitask" and c.seed == rx.seed)
+        assert (rx.fit_key(scale) == mt.fit_key(scale)) == shared
+        assert mt.steps(scale) == (scale.cem_critic_steps or scale.state_steps)
     keys = {record_key(c.fit_key(cpu), t, cpu) for c in cells for t in c.evals}
     assert len(keys) == len({(c.fit_key(cpu), t) for c in cells for t in c.evals})
     # Image datasets train for the image budget.
@@ -54,16 +54,34 @@ def test_shared_runs_have_one_fit_key_and_distinct_records():
     assert cpu.steps_for("fetch_push_medium_small") == cpu.state_steps
 
 
-def test_every_experiment_has_seeds_and_the_paper_scale_uses_full_datasets():
+def test_every_experiment_has_seeds_and_the_cpu_and_paper_scales_use_large_datasets():
+    from laeo_data.recipes import get_recipe
+
     for scale in ("cpu", "paper"):
         sc = SCALES[scale]
-        assert len(sc.seeds) >= 3
+        assert len(sc.seeds) >= 5
         for name, exp in EXPERIMENTS.items():
             cells = exp.cells(sc)
             assert cells, name
             assert {c.method for c in cells} <= {"laeo", "oril", "purl", "bc", "gcrl"}
             for c in cells:
-                assert c.dataset.endswith("_small") == (scale == "cpu")
+                if name != "dataset_size":  # the size study spans sizes on purpose
+                    assert get_recipe(c.dataset).total_episodes >= 3_966, c
+                assert not c.dataset.endswith("_small") or name == "dataset_size", c
+    # The cpu scale: state runs 5 seeds; image runs LAEO and ORIL, 3 seeds, except the
+    # headline occluded-camera comparison (5 seeds).
+    cpu = SCALES["cpu"]
+    for c in experiment_cells(list(EXPERIMENTS), cpu):
+        if c.experiment == "multitask":
+            continue
+        image = is_image_dataset(c.dataset)
+        headline = c.experiment == "partial_observability"
+        seeds = cpu.image_seeds if image and not headline else cpu.seeds
+        assert c.seed in seeds and len(seeds) == (3 if image and not headline else 5), c
+        assert not image or c.method in ("laeo", "oril"), c
+    occluded = EXPERIMENTS["partial_observability"].cells(cpu)
+    assert {c.seed for c in occluded} == set(range(5))
+    assert {c.dataset for c in occluded} == {"fetch_push_occluded_0.1x"}
     assert len(SCALES["paper"].multitask_seeds) == 8
     with pytest.raises(KeyError, match="unknown experiment"):
         experiment_cells(["nope"], SCALES["cpu"])
@@ -211,12 +229,20 @@ def test_plan_lists_runs_builds_and_expected_time_and_runs_nothing(tmp_path, cap
     cells = EXPERIMENTS["benchmark"].cells(SCALES["cpu"])
     runs = len({c.fit_key(SCALES["cpu"]) for c in cells})
     assert f"benchmark: {runs} training runs to do" in text, text
-    assert "build fetch_push_medium_small (200 episodes" in text
+    assert "build fetch_push_medium (4,000 episodes" in text
     assert (
         "multitask:" in text
-        and "12,000 steps" in text
+        and "20,000 steps" in text
         and text.splitlines()[-1].startswith("total: about")
     )
+    # One row of the benchmark: its 4 methods x 5 seeds, and only its dataset to build; with
+    # --jobs 2 the plan divides the time by the measured speed-up.
+    row = plan(["benchmark"], "cpu", tmp_path, data_root=tmp_path / "none", groups=["FetchPush"])
+    assert "benchmark: 20 training runs to do" in row and row.count("    build ") == 1, row
+    two = plan(["benchmark"], "cpu", tmp_path, groups=["FetchPush"], jobs=2)
+    assert "2 run(s) at a time (--jobs 2" in two.splitlines()[-1], two
+    with pytest.raises(KeyError, match=r"unknown row.*FetchPush-image"):
+        plan(["benchmark"], "cpu", tmp_path, groups=["Fetch Push"])
     assert not (tmp_path / "none").exists() and not list(tmp_path.glob("cpu/*.json"))
     assert main(["reproduce", "random_x", "--scale", "tiny", "--plan", "--out", str(tmp_path)]) == 0
     assert "random_x:" in capsys.readouterr().out
@@ -239,10 +265,17 @@ def test_specs_take_dataset_facts_from_the_recipes_and_reject_unknown_policies()
     from laeo_data.recipes import get_recipe
 
     size = EXPERIMENTS["dataset_size"]
+    assert list(size.x_values(SCALES["paper"])) == [
+        "3,966 episodes (0.1x)",
+        "31,271 episodes (1x)",
+        "300,578 episodes (10x)",
+    ]
+    # Labelled by episode count; the paper's factor only where the count is the paper's.
+    assert list(size.x_values(SCALES["cpu"])) == ["400 episodes", "3,966 episodes (0.1x)"]
     for scale in ("cpu", "paper"):
         xs = size.x_values(SCALES[scale])
-        # 10x the data means more episodes at every scale (the plot's x axis is monotone).
-        assert xs["0.1x"] < xs["1x"] < xs["10x"], xs
+        # Smallest first (the plot's x axis is monotone).
+        assert list(xs.values()) == sorted(set(xs.values())), xs
         for cell in size.cells(SCALES[scale]):
             assert is_image_dataset(cell.dataset)
             assert cell.steps(SCALES[scale]) == SCALES[scale].image_steps

@@ -26,7 +26,7 @@ from laeo_algo.experiments.specs import (
     Scale,
     policy_kind,
 )
-from laeo_algo.parallel import imap_parallel
+from laeo_algo.parallel import effective_jobs, imap_parallel
 from laeo_data.format import content_hash
 
 FORMAT_VERSION = 1
@@ -103,8 +103,9 @@ def run_fit(
     scale = SCALES[scale_name]
     dataset = laeo_data.load(_dataset_path(cell.dataset, data_root), quiet=True)
     # The cell's example count (None: the whole pool) overrides the preset's default.
+    dtype = {"compute_dtype": scale.compute_dtype} if scale.compute_dtype else {}
     cfg = get_config(
-        scale.preset, method=cell.method, num_success_examples=cell.num_success_examples
+        scale.preset, method=cell.method, num_success_examples=cell.num_success_examples, **dtype
     )
     steps = cell.steps(scale)
     # The learning curve: the trained policy on the dataset's own env at evenly spaced steps,
@@ -291,6 +292,19 @@ def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) 
     }
 
 
+def _select_groups(cells_of: dict[str, list[Cell] | None], groups: list[str] | None) -> list[Cell]:
+    """The cells of the rows named in ``groups`` (all cells if None); an unknown row is a
+    ``KeyError`` naming the rows there are."""
+    cells = [c for cs in cells_of.values() for c in cs or []]
+    if groups is None:
+        return cells
+    known = list(dict.fromkeys(c.group for c in cells))
+    unknown = [g for g in groups if g not in known]
+    if unknown:
+        raise KeyError(f"unknown row(s) {unknown} of these experiments; known: {known}")
+    return [c for c in cells if c.group in groups]
+
+
 def run_experiments(
     names: list[str] | None = None,
     scale: str = "cpu",
@@ -300,13 +314,16 @@ def run_experiments(
     force: bool = False,
     data_root: str | os.PathLike[str] | None = None,
     progress: bool = True,
+    groups: list[str] | None = None,
 ) -> dict[str, Path]:
     """Run (or resume) experiments at a scale; returns the JSON path of each experiment.
 
     ``jobs`` > 1 trains that many cells at once in worker processes, at most one per core, each
     pinned to its core with one XLA thread (:func:`laeo_algo.parallel.run_parallel`).
     ``force`` reruns cells that already have results. ``data_root`` is where datasets are
-    built/found (default ``$LAEO_DATA_DIR``).
+    built/found (default ``$LAEO_DATA_DIR``). ``groups`` runs only those rows (table row
+    labels such as ``"FetchPush"``), to split a long reproduction into chunks; the files keep
+    every row's records.
     """
     if scale not in SCALES:
         raise KeyError(f"unknown scale {scale!r}; known: {list(SCALES)}")
@@ -318,32 +335,26 @@ def run_experiments(
     unknown = [n for n, c in cells_of.items() if c is None]
     if unknown:
         raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
+    todo = _select_groups(cells_of, groups)
     # Records on disk stay in the files until a rerun replaces them, also with ``force``, so an
     # interrupted forced rerun loses nothing.
     known = _load_records(out, scale)
-    # Build every dataset the experiments use up front (so workers never build one twice), and
-    # reuse a record only if it was measured on this very build of its dataset.
+    # Build every dataset the runs use up front (so workers never build one twice), and reuse a
+    # record only if it was measured on this very build of its dataset.
     datasets = sorted(
-        {c.dataset for cells in cells_of.values() for c in cells or []}
-        | {
-            t.example_dataset
-            for cells in cells_of.values()
-            for c in cells or []
-            for t in c.evals
-            if t.example_dataset
-        }
+        {c.dataset for c in todo}
+        | {t.example_dataset for c in todo for t in c.evals if t.example_dataset}
     )
     built = {name: content_hash(_dataset_path(name, root, progress=progress)) for name in datasets}
 
     # One unit per distinct training run: its first cell and the union of evaluations needed.
     units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
-    for cells in cells_of.values():
-        for cell in cells or []:
-            missing = list(cell.evals) if force else _missing(cell, sc, known, built[cell.dataset])
-            if not missing:
-                continue
-            targets = units.setdefault(cell.fit_key(sc), (cell, []))[1]
-            targets.extend(t for t in missing if t not in targets)
+    for cell in todo:
+        missing = list(cell.evals) if force else _missing(cell, sc, known, built[cell.dataset])
+        if not missing:
+            continue
+        targets = units.setdefault(cell.fit_key(sc), (cell, []))[1]
+        targets.extend(t for t in missing if t not in targets)
     env_info = _environment()
 
     def save() -> dict[str, Path]:
@@ -383,16 +394,27 @@ def run_experiments(
 
 
 #: Rates measured on this project's 2-core CPU machine, which ``--plan`` turns into expected
-#: wall times (a GPU machine runs faster; the plan says so): training steps/s of one run on
-#: both cores by (preset, images) (``benchmarks/bench_train.py``, idle machine, the presets'
-#: default dtypes: small f32, paper bf16); seconds per evaluation episode by (planner, images)
-#: (the cpu-scale records); dataset build episodes/s with 2 workers by images
-#: (``benchmarks/bench_build.py``). ``--jobs 2`` measured 1.00x the runs/hour of ``--jobs 1``.
+#: wall times (a GPU machine runs faster; the plan says so): training steps/s of one run in
+#: this process on both cores by (preset, images, compute dtype) (``benchmarks/bench_train.py``,
+#: idle machine); seconds per evaluation episode by (planner, images) (the cpu-scale records);
+#: dataset build episodes/s with 2 workers by images (``benchmarks/bench_build.py``).
 PLAN_TRAIN_STEPS_PER_S = {
-    ("small", False): 118.0,
-    ("small", True): 15.2,
-    ("paper", False): 6.4,
-    ("paper", True): 1.6,
+    ("small", False, "float32"): 118.0,
+    ("small", False, "bfloat16"): 152.0,
+    ("small", True, "float32"): 15.2,
+    ("small", True, "bfloat16"): 16.9,
+    ("paper", False, "float32"): 2.9,
+    ("paper", False, "bfloat16"): 6.4,
+    ("paper", True, "float32"): 1.2,
+    ("paper", True, "bfloat16"): 1.6,
+}
+#: Steps/s of one ``--jobs 2`` worker (pinned to a core, one XLA thread) while the other core
+#: runs another (``bench_train.py --jobs-only``, 2 seeds x 10,000 steps, idle machine). A
+#: (preset, images, dtype) not measured falls back to the rate above, one run at a time.
+PLAN_WORKER_STEPS_PER_S = {
+    ("small", False, "float32"): 84.0,
+    ("small", False, "bfloat16"): 115.0,
+    ("small", True, "bfloat16"): 8.8,
 }
 PLAN_EVAL_S_PER_EPISODE = {(False, False): 0.34, (False, True): 0.81, (True, False): 2.0}
 PLAN_BUILD_EPISODES_PER_S = {False: 24.0, True: 7.3}
@@ -404,11 +426,14 @@ def plan(
     out: str | os.PathLike[str] = "docs/results",
     *,
     data_root: str | os.PathLike[str] | None = None,
+    groups: list[str] | None = None,
+    jobs: int = 1,
 ) -> str:
     """What :func:`run_experiments` would do, without running or building anything: per
     experiment its training runs still to do (shared runs counted once, where first listed),
     the datasets to build, and the expected wall time from :data:`PLAN_TRAIN_STEPS_PER_S` and
-    the other measured rates."""
+    the other measured rates (runs and evaluations divided by :data:`PLAN_JOBS_SPEEDUP` with
+    ``jobs`` 2 or more)."""
     from laeo_data import recipes
     from laeo_data.paths import data_dir as default_root
 
@@ -419,6 +444,8 @@ def plan(
     if unknown:
         raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
     sc = SCALES[scale]
+    todo = set(_select_groups({n: EXPERIMENTS[n].cells(sc) for n in names}, groups))
+    workers = effective_jobs(jobs, 2)
     root = Path(data_root) if data_root is not None else default_root()
     known = _load_records(Path(out), scale)
     seen_fits: set[str] = set()
@@ -439,6 +466,8 @@ def plan(
         runs, evals, seconds = 0, 0, 0.0
         builds: list[str] = []
         for cell in EXPERIMENTS[name].cells(sc):
+            if cell not in todo:
+                continue
             recipe, sha = facts(cell.dataset)
             image = recipe.kind == "render"
             missing = _missing(cell, sc, known, sha)
@@ -453,30 +482,35 @@ def plan(
             if not missing:
                 continue
             fk = cell.fit_key(sc)
+            # Workers run side by side; a rate measured only on both cores runs one at a time.
+            key = (sc.preset, image, sc.compute_dtype or "float32")
+            side_by_side = workers if workers > 1 and key in PLAN_WORKER_STEPS_PER_S else 1
             if fk not in seen_fits:
                 seen_fits.add(fk)
                 runs += 1
-                rate = PLAN_TRAIN_STEPS_PER_S[(sc.preset, image)]
-                seconds += cell.steps(sc) / rate
+                rate = (PLAN_WORKER_STEPS_PER_S if side_by_side > 1 else PLAN_TRAIN_STEPS_PER_S)[
+                    key
+                ]
+                seconds += cell.steps(sc) / rate / side_by_side
                 if sc.curve_points > 1:  # the curve's evaluations along the run
-                    seconds += (
-                        sc.curve_points * sc.eval_episodes * PLAN_EVAL_S_PER_EPISODE[(False, image)]
-                    )
+                    per = PLAN_EVAL_S_PER_EPISODE[(False, image)]
+                    seconds += sc.curve_points * sc.eval_episodes * per / side_by_side
             for t in missing:
                 kind = policy_kind(t.policy)
                 per = PLAN_EVAL_S_PER_EPISODE.get((kind.plans, image), 2.0)
-                seconds += sc.episodes_for(t.policy) * per
+                seconds += sc.episodes_for(t.policy) * per / side_by_side
                 evals += 1
         total_s += seconds
         steps = sorted({c.steps(sc) for c in EXPERIMENTS[name].cells(sc)})
+        seeds = sorted({c.seed for c in EXPERIMENTS[name].cells(sc)})
         lines.append(
             f"  {name}: {runs} training runs to do ({', '.join(f'{s:,}' for s in steps)} steps; "
-            f"seeds {list(sc.seeds)}), {evals} evaluations, about {_minutes(seconds)}"
+            f"seeds {seeds}), {evals} evaluations, about {_minutes(seconds)}"
         )
         lines.extend(f"    build {b}" for b in builds)
     lines.append(
-        f"total: about {_minutes(total_s)} on a 2-core CPU at the measured rates "
-        "(--jobs 2 measured no faster than --jobs 1 here; a GPU machine is faster)"
+        f"total: about {_minutes(total_s)} on a 2-core CPU at the measured rates, "
+        f"{workers} run(s) at a time (--jobs {jobs}; a GPU machine is faster)"
     )
     return "\n".join(lines)
 

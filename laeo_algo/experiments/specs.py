@@ -5,8 +5,9 @@ evaluations made with the trained agent. Experiments share cells where the paper
 FetchPush-image LAEO run of the benchmark is also the "all examples" point of the examples
 study and the 1x point of the size study); the runner trains each distinct cell once.
 
-Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (what a 2-core CPU machine runs in
-about an hour: small presets, the ``_small`` datasets, 3 seeds) and ``paper`` (the
+Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (sized so that learning happens on a
+2-core CPU machine within about 8 hours: small presets, the paper-size state datasets at 20,000
+steps and 5 seeds, the 3,966-episode image sets at 5,000 steps and 3 seeds) and ``paper`` (the
 paper's datasets and presets, 5 seeds, 8 for the multitask study; for a GPU machine).
 
 Facts about the datasets (which are images, how many episodes, how many success examples) come
@@ -17,7 +18,7 @@ comes from :data:`POLICY_KINDS`.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,7 +32,7 @@ class Scale:
 
     name: str
     preset: str  # config preset of every method
-    dataset_suffix: str  # appended to recipe names ("_small" or "")
+    dataset_suffix: str  # appended to recipe names ("_small" or "") not in ``datasets``
     seeds: tuple[int, ...]
     multitask_seeds: tuple[int, ...]
     state_steps: int  # gradient steps on state datasets
@@ -50,6 +51,16 @@ class Scale:
     # (4: at 25/50/75/100% of the steps). Kept in each record's ``curve``; 1: the end only.
     # The spacing must be a multiple of the preset's ``steps_per_call`` (50 for ``small``).
     curve_points: int = 1
+    # The recipe a paper dataset is replaced by at this scale (None: its rows are left out); the
+    # paper datasets not named here get ``dataset_suffix``.
+    datasets: Mapping[str, str | None] = field(default_factory=dict)
+    # The size study's datasets, smallest first (None: the paper's three, with the suffix).
+    size_study: tuple[str, ...] | None = None
+    # Seeds and methods of runs on image datasets (None: ``seeds`` and every method of the
+    # experiment); an experiment marked ``headline`` always gets ``seeds``.
+    image_seeds: tuple[int, ...] | None = None
+    image_methods: tuple[str, ...] | None = None
+    compute_dtype: str | None = None  # overrides the preset's (None: keep it)
     description: str = ""
 
     def steps_for(self, dataset: str) -> int:
@@ -60,9 +71,16 @@ class Scale:
         """Evaluation episodes per seed of an ``EvalTarget.policy`` (planners get fewer)."""
         return policy_kind(policy).episodes(self)
 
+    def dataset(self, base: str) -> str | None:
+        """The recipe that stands for the paper's dataset ``base`` at this scale (None: none)."""
+        if base in self.datasets:
+            return self.datasets[base]
+        return base + self.dataset_suffix
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["cem"] = dataclasses.asdict(self.cem)
+        d["datasets"] = dict(self.datasets)
         return d
 
 
@@ -88,20 +106,33 @@ SCALES: dict[str, Scale] = {
     "cpu": Scale(
         name="cpu",
         preset="small",
-        dataset_suffix="_small",
-        seeds=(0, 1, 2),
+        dataset_suffix="",
+        seeds=(0, 1, 2, 3, 4),
         multitask_seeds=(0, 1, 2),
-        state_steps=1_500,
-        image_steps=200,
-        eval_episodes=10,
+        state_steps=20_000,
+        image_steps=5_000,
+        eval_episodes=50,
         eval_seed=10_000,
         num_examples=(1,),
         cem=CEMConfig(iterations=5, population=1_000, elites=200),
-        cem_episodes=5,
-        cem_critic_steps=12_000,
+        cem_episodes=10,
+        curve_points=4,
+        # The paper's 31,271-episode FetchPush image sets take 71 min to build here and more
+        # memory than the machine has; their first 3,966 episodes (the paper's 0.1x) stand in.
+        datasets={
+            "fetch_push_image_medium": "fetch_push_image_0.1x",
+            "fetch_push_occluded_medium": "fetch_push_occluded_0.1x",
+        },
+        size_study=("fetch_push_image_10x_small", "fetch_push_image_0.1x"),
+        image_seeds=(0, 1, 2),
+        image_methods=("laeo", "oril"),
+        # bf16 in, f32 accumulate: 1.4x the f32 steps/s of a small run pinned to one core.
+        compute_dtype="bfloat16",
         description=(
-            "2-core CPU: small presets (hidden 256, repr 64, batch 256 state / 64 image), the "
-            "_small datasets (100-400 episodes), 3 seeds"
+            "2-core CPU, about 8 h: small presets (hidden 256, repr 64, batch 256 state / 64 "
+            "image, bf16); the paper-size state datasets (4,000 episodes), 20,000 steps, 5 "
+            "seeds; image sets of 3,966-4,000 episodes, 5,000 steps, LAEO and ORIL, 3 seeds "
+            "(the occluded camera 5); 50 evaluation episodes at 25/50/75/100% of each run"
         ),
     ),
     "paper": Scale(
@@ -218,7 +249,10 @@ def is_image_dataset(dataset: str) -> bool:
 
 
 def _name(base: str, scale: Scale) -> str:
-    return base + scale.dataset_suffix
+    name = scale.dataset(base)
+    if name is None:
+        raise ValueError(f"scale {scale.name!r} has no dataset for {base!r}")
+    return name
 
 
 def _grid(
@@ -226,14 +260,26 @@ def _grid(
     groups: list[tuple[str, str, int | None]],
     methods: tuple[str, ...],
     scale: Scale,
+    *,
+    headline: bool = False,
 ) -> list[Cell]:
-    """Cells of every (group, method, seed); a group is (label, base dataset, num examples)."""
-    return [
-        Cell(experiment, label, _name(base, scale), method, seed, n)
-        for label, base, n in groups[: scale.max_groups]
-        for method in methods
-        for seed in scale.seeds
-    ]
+    """Cells of every (group, method, seed); a group is (label, base dataset, num examples).
+
+    Image groups get the scale's image seeds and methods unless the experiment is a
+    ``headline`` claim; groups whose dataset the scale leaves out are skipped."""
+    cells = []
+    for label, base, n in groups[: scale.max_groups]:
+        dataset = scale.dataset(base)
+        if dataset is None:
+            continue
+        seeds, kept = scale.seeds, methods
+        if is_image_dataset(dataset) and not headline:
+            seeds = scale.image_seeds or seeds
+            kept = tuple(m for m in methods if m in (scale.image_methods or methods))
+        cells.extend(
+            Cell(experiment, label, dataset, method, seed, n) for method in kept for seed in seeds
+        )
+    return cells
 
 
 BASELINES = ("laeo", "oril", "purl", "bc")
@@ -275,15 +321,36 @@ def _examples_x(scale: Scale) -> dict[str, float]:
     return {**{str(n): float(n) for n in scale.num_examples}, "all": float(pool)}
 
 
+def _size_datasets(scale: Scale) -> list[str]:
+    """The size study's datasets at ``scale``, smallest first."""
+    if scale.size_study is not None:
+        return list(scale.size_study)
+    return [_name(base, scale) for _, base in SIZE_TASKS]
+
+
+def size_label(dataset: str) -> str:
+    """A size-study row: the dataset's episode count, plus the paper's 0.1x/1x/10x where the
+    count is the paper's."""
+    episodes = get_recipe(dataset).total_episodes
+    paper = {get_recipe(base).total_episodes: factor for factor, base in SIZE_TASKS}
+    return f"{episodes:,} episodes" + (f" ({paper[episodes]})" if episodes in paper else "")
+
+
 def _size_cells(scale: Scale) -> list[Cell]:
-    return _grid("dataset_size", [(g, b, None) for g, b in SIZE_TASKS], ("laeo", "oril"), scale)
+    # Every dataset of the size study is its own group, named by it (not by a paper base).
+    groups = [(size_label(ds), ds, None) for ds in _size_datasets(scale)]
+    cells = []
+    for label, ds, _ in groups[: scale.max_groups]:
+        seeds = scale.image_seeds or scale.seeds
+        cells.extend(
+            Cell("dataset_size", label, ds, m, s, None) for m in ("laeo", "oril") for s in seeds
+        )
+    return cells
 
 
 def _size_x(scale: Scale) -> dict[str, float]:
     # The plot's x axis: the episodes each dataset of the size study holds at this scale.
-    return {
-        label: float(get_recipe(_name(base, scale)).total_episodes) for label, base in SIZE_TASKS
-    }
+    return {size_label(ds): float(get_recipe(ds).total_episodes) for ds in _size_datasets(scale)}
 
 
 def _random_x_cells(scale: Scale) -> list[Cell]:
@@ -368,7 +435,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             "dataset_size",
             4,
-            "Dataset size (FetchPush-image 0.1x, 1x, 10x)",
+            "Dataset size (FetchPush-image episodes)",
             "LAEO keeps improving with more data; ORIL plateaus.",
             ("laeo", "oril"),
             _size_cells,
@@ -387,6 +454,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 [("FetchPush-occluded", "fetch_push_occluded_medium", None)],
                 ("laeo", "oril"),
                 s,
+                headline=True,
             ),
         ),
         Experiment(
