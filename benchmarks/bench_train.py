@@ -172,6 +172,26 @@ def bench_case(name: str, seconds: float) -> list[dict[str, Any]]:
     return rows
 
 
+def bench_pinned(names: list[str], seconds: float) -> list[dict[str, Any]]:
+    """Each case's steps/s in two ``--jobs 2`` workers at once (pinned, one XLA thread each),
+    both dtypes: what a reproduction chunk gets per run when two train side by side."""
+    rows = []
+    for name in names:
+        per_worker = run_parallel(bench_case, [(name, seconds), (name, seconds)], jobs=2)
+        for j, dtype in enumerate(DTYPES):
+            rates = [w[j]["steps_per_s"] for w in per_worker]
+            rows.append(
+                {
+                    "case": name,
+                    "dtype": dtype,
+                    "workers": len(rates),
+                    "steps_per_s_per_worker": rates,
+                    "steps_per_s_total": float(sum(rates)),
+                }
+            )
+    return rows
+
+
 def train_seed(seed: int, steps: int, dtype: str = "float32") -> float:
     """Train one small-state LAEO seed for ``steps`` steps (synthetic data); returns seconds.
 
@@ -295,6 +315,12 @@ def main() -> None:
         help="compute dtype of the --jobs runs (the cpu reproduction scale uses bfloat16)",
     )
     ap.add_argument(
+        "--pinned",
+        action="store_true",
+        help="instead: each case's steps/s in two pinned one-thread workers at once, stored "
+        "into the existing JSON's 'pinned' entry (the rates a reproduction chunk gets)",
+    )
+    ap.add_argument(
         "--jobs-only",
         action="store_true",
         help="only the --jobs measurement, stored into the existing JSON's 'jobs' entry",
@@ -317,6 +343,18 @@ def main() -> None:
         LEARNING_RESULTS.parent.mkdir(parents=True, exist_ok=True)
         LEARNING_RESULTS.write_text(json.dumps(res, indent=1))
         print(f"wrote {LEARNING_RESULTS}")
+        return
+    if args.pinned:
+        names = args.only or ["small-state", "small-image"]
+        pinned = bench_pinned(names, args.seconds)
+        print(f"{'case':<20} {'dtype':<9} {'steps/s per worker':>22} {'total':>8}")
+        for r in pinned:
+            per = " + ".join(f"{v:.1f}" for v in r["steps_per_s_per_worker"])
+            print(f"{r['case']:<20} {r['dtype']:<9} {per:>22} {r['steps_per_s_total']:>8.1f}")
+        report = json.loads(args.out.read_text()) if args.out.exists() else {}
+        report["pinned"] = {"seconds": args.seconds, "rows": pinned, **load_record()}
+        args.out.write_text(json.dumps(report, indent=2))
+        print(f"\nwrote the pinned entry of {args.out}")
         return
     if args.jobs_only:
         jobs = bench_jobs(args.jobs_steps, dtype=args.jobs_dtype)

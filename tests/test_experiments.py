@@ -68,17 +68,24 @@ def test_every_experiment_has_seeds_and_the_cpu_and_paper_scales_use_large_datas
                 if name != "dataset_size":  # the size study spans sizes on purpose
                     assert get_recipe(c.dataset).total_episodes >= 3_966, c
                 assert not c.dataset.endswith("_small") or name == "dataset_size", c
-    # The cpu scale: state runs 5 seeds; image runs LAEO and ORIL, 3 seeds, except the
-    # headline occluded-camera comparison (5 seeds).
+    # The cpu scale: state runs 5 seeds (data quality 3); image runs LAEO and ORIL, 3 seeds,
+    # except the headline occluded-camera comparison (5 seeds).
     cpu = SCALES["cpu"]
+    seeds_of: dict[tuple[str, str, str], set[int]] = {}
     for c in experiment_cells(list(EXPERIMENTS), cpu):
-        if c.experiment == "multitask":
-            continue
-        image = is_image_dataset(c.dataset)
-        headline = c.experiment == "partial_observability"
-        seeds = cpu.image_seeds if image and not headline else cpu.seeds
-        assert c.seed in seeds and len(seeds) == (3 if image and not headline else 5), c
-        assert not image or c.method in ("laeo", "oril"), c
+        seeds_of.setdefault((c.experiment, c.group, c.method), set()).add(c.seed)
+        assert not is_image_dataset(c.dataset) or c.method in ("laeo", "oril"), c
+    for (experiment, group, method), seeds in seeds_of.items():
+        dataset = next(c.dataset for c in EXPERIMENTS[experiment].cells(cpu) if c.group == group)
+        if experiment in ("partial_observability", "benchmark", "random_x") and not (
+            is_image_dataset(dataset) and experiment == "benchmark"
+        ):
+            expected = 5
+        elif experiment == "multitask":
+            expected = len(cpu.multitask_seeds)
+        else:
+            expected = 3
+        assert seeds == set(range(expected)), (experiment, group, method, seeds)
     occluded = EXPERIMENTS["partial_observability"].cells(cpu)
     assert {c.seed for c in occluded} == set(range(5))
     assert {c.dataset for c in occluded} == {"fetch_push_occluded_0.1x"}
@@ -194,7 +201,14 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
         "x\n<!-- results:tiny:begin -->\n<!-- results:tiny:end -->\n"
     )
     written = write_report(tmp_path, "tiny")
-    assert len([p for p in written if p.suffix == ".png"]) == len(EXPERIMENTS)
+    figures = {p.name for p in written if p.suffix == ".png"}
+    assert {f"{n}.png" for n in EXPERIMENTS} <= figures
+    # A learning-curve figure for every experiment whose records carry curves (not planners).
+    assert {f"{n}_curves.png" for n in EXPERIMENTS if n != "multitask"} == figures - {
+        f"{n}.png" for n in EXPERIMENTS
+    }
+    tables = (tmp_path / "tiny" / "tables.md").read_text()
+    assert "### The claims, point by point" in tables and "LAEO (FetchReach)" in tables
     assert render(tmp_path, "tiny") == render(tmp_path, "tiny")
     block = readme_block((tmp_path / "README.md").read_text(), "tiny")
     assert block == (tmp_path / "tiny" / "tables.md").read_text().strip("\n")
@@ -285,3 +299,38 @@ def test_specs_take_dataset_facts_from_the_recipes_and_reject_unknown_policies()
     assert set(POLICY_KINDS) == set(runner_mod.POLICY_BUILDERS)
     with pytest.raises(ValueError, match="unknown evaluation policy 'mpc'"):
         EvalTarget("x", policy="mpc")
+
+
+def _recs(finals, curves=None):
+    # Records of one cell: per-seed final success and, optionally, per-seed curves.
+    return [
+        {
+            "success_rate": f,
+            **({"curve": [{"steps": s, "success_rate": v} for s, v in c]} if c else {}),
+        }
+        for f, c in zip(finals, curves or [None] * len(finals), strict=True)
+    ]
+
+
+def test_verdicts_follow_the_rule_fixed_before_the_runs():
+    from laeo_algo.experiments.report import curve_flat, verdict
+
+    def same(v):  # three seeds whose curves sit at v from 75% of the steps on
+        return [[(50, 0.0), (75, v), (100, v)]] * 3
+
+    high = _recs([0.6, 0.6, 0.6], same(0.6))
+    assert curve_flat(high) is True  # identical values count as flat, even with s.e. 0
+    assert curve_flat(_recs([0.3] * 3, [[(75, 0.1), (100, 0.3)]] * 3)) is False
+    rising = [[(50, 0.1), (75, 0.2), (100, 0.6)], [(50, 0.1), (75, 0.2), (100, 0.62)]]
+    assert curve_flat(_recs([0.6, 0.62], rising)) is False
+    assert curve_flat(_recs([0.6])) is None  # no curves: planners
+    low = _recs([0.1, 0.12, 0.08], [[(75, v), (100, v)] for v in (0.1, 0.12, 0.08)])
+    assert curve_flat(low) is True
+    assert verdict(high, low) == ("holds", "")
+    assert verdict(low, high) == ("fails", "")
+    # Within 2 s.e. of the difference: not resolved, whichever sign.
+    noisy = _recs([0.0, 0.9, 0.3], [[(75, v), (100, v)] for v in (0.0, 0.9, 0.3)])
+    assert verdict(noisy, low) == ("not resolved", "difference within 2 s.e.")
+    # A clear difference while one side still rises is not resolved either.
+    assert verdict(_recs([0.6, 0.62], rising), low) == ("not resolved", "still moving: a")
+    assert verdict(high, _recs([0.1])) == ("not resolved", "fewer than 2 seeds")

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from laeo_algo.experiments.specs import EXPERIMENTS
+from laeo_algo.experiments.specs import EXPERIMENTS, Comparison
 
 METHOD_NAMES = {
     "laeo": "LAEO",
@@ -80,6 +80,103 @@ def _fmt(mean: float, se: float, n: int, planned: int) -> str:
     return text if n == planned else f"{text} ({n} seeds)"
 
 
+def curve_means(records: list[dict[str, Any]]) -> list[tuple[int, float, float, int]]:
+    """(steps, mean, standard error, seeds) of the records' learning curves at every step that
+    some record's curve has, in step order; empty if none has a curve."""
+    by_step: dict[int, list[float]] = {}
+    for rec in records:
+        for point in rec.get("curve") or []:
+            by_step.setdefault(int(point["steps"]), []).append(float(point["success_rate"]))
+    out = []
+    for step in sorted(by_step):
+        mean, se, n = cell_stats([{"success_rate": v} for v in by_step[step]])
+        out.append((step, mean, se, n))
+    return out
+
+
+def curve_flat(records: list[dict[str, Any]]) -> bool | None:
+    """Whether the mean learning curve over seeds is flat over its last quarter: the success
+    at the last point differs from the one at 75% of the steps by at most 2 standard errors of
+    the last point (identical values count as flat). ``None``: the records carry no curve."""
+    points = curve_means(records)
+    if not points:
+        return None
+    last_step, last, se, n = points[-1]
+    _, at_75, _, _ = min(points, key=lambda p: abs(p[0] - 0.75 * last_step))
+    if n < 2:
+        return False
+    return bool(abs(last - at_75) <= 2 * se)
+
+
+def verdict(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> tuple[str, str]:
+    """(verdict, why) of the claim "a succeeds more often than b", by the rule of
+    docs/results/README.md: "holds" or "fails" needs a difference of final success rates
+    larger than 2 standard errors of the difference and both curves flat over their last
+    quarter; anything else is "not resolved"."""
+    (ma, sa, na), (mb, sb, nb) = cell_stats(a), cell_stats(b)
+    if na < 2 or nb < 2:
+        return "not resolved", "fewer than 2 seeds"
+    diff, se_diff = ma - mb, float(np.hypot(sa, sb))
+    moving = [side for side, recs in (("a", a), ("b", b)) if curve_flat(recs) is False]
+    if abs(diff) <= 2 * se_diff:
+        return "not resolved", "difference within 2 s.e."
+    if moving:
+        return "not resolved", "still moving: " + " and ".join(moving)
+    return ("holds" if diff > 0 else "fails"), ""
+
+
+def _normalised(dataset: str, mean: float) -> str:
+    from laeo_data import normalized_score
+
+    try:
+        return f"{normalized_score(dataset, mean):.0f}"
+    except (KeyError, ValueError, FileNotFoundError, AttributeError):
+        return "—"
+
+
+def claims_table(payloads: list[dict[str, Any]]) -> str:
+    """The paper's claims point by point: both sides' final success (mean ± s.e. over seeds),
+    the dataset cards' normalised scores, the difference, whether each curve is flat over its
+    last quarter, and the verdict."""
+    lines = [
+        "| # | claim: A above B | A | B | A − B (± s.e.) | normalised A / B | flat A / B | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    flat_text = {True: "yes", False: "no", None: "n/a"}
+    for p in payloads:
+        cells = _grouped(p)
+        for c in EXPERIMENTS[p["experiment"]].comparisons(p["rows"]):
+            a, b = cells.get((c.row_a, c.method_a), []), cells.get((c.row_b, c.method_b), [])
+            if not a and not b:
+                continue
+            (ma, sa, na), (mb, sb, nb) = cell_stats(a), cell_stats(b)
+            diff = (
+                f"{100 * (ma - mb):+.1f} ± {100 * float(np.hypot(sa, sb)):.1f}"
+                if na > 1 and nb > 1
+                else "—"
+            )
+            # The dataset cards' references hold for the dataset's own env only.
+            norm = " / ".join(
+                _normalised(recs[0]["dataset"], m)
+                if recs and recs[0].get("eval") == "default"
+                else "—"
+                for recs, m in ((a, ma), (b, mb))
+            )
+            flats = " / ".join(flat_text[curve_flat(r)] if r else "—" for r in (a, b))
+            word, why = verdict(a, b)
+            lines.append(
+                f"| {p['number']} | {_side(c, 'a')} above {_side(c, 'b')} | "
+                f"{_fmt(ma, sa, na, na)} | {_fmt(mb, sb, nb, nb)} | {diff} | {norm} | {flats} | "
+                f"**{word}**{f' ({why})' if why else ''} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _side(c: Comparison, side: str) -> str:
+    row, method = (c.row_a, c.method_a) if side == "a" else (c.row_b, c.method_b)
+    return f"{METHOD_NAMES.get(method, method)} ({row})"
+
+
 def compute_seconds(payloads: list[dict[str, Any]]) -> float:
     """Training (once per distinct run) plus evaluation time of every record."""
     train: dict[str, float] = {}
@@ -91,12 +188,18 @@ def compute_seconds(payloads: list[dict[str, Any]]) -> float:
     return sum(train.values()) + sum(evals.values())
 
 
-def experiment_table(payload: dict[str, Any], figure: str | None = None) -> str:
-    """Markdown section of one experiment: claim, table, settings, figure link."""
+def experiment_table(
+    payload: dict[str, Any], figure: str | None = None, curves: str | None = None
+) -> str:
+    """Markdown section of one experiment: claim, table, settings, figure links."""
     scale = payload["scale"]
     seeds = len(
         scale["multitask_seeds"] if payload["experiment"] == "multitask" else scale["seeds"]
     )
+    # Rows may plan different seeds (image rows fewer); older files name none.
+    row_seeds = {row: payload.get("row_seeds", {}).get(row, seeds) for row in payload["rows"]}
+    counts = sorted(set(row_seeds.values()))
+    seeds_text = "/".join(map(str, counts)) if counts else str(seeds)
     cells = _grouped(payload)
     methods = payload["methods"]
     lines = [
@@ -108,7 +211,7 @@ def experiment_table(payload: dict[str, Any], figure: str | None = None) -> str:
         "|---|" + "---|" * len(methods),
     ]
     for row in payload["rows"]:
-        values = [_fmt(*cell_stats(cells.get((row, m), [])), seeds) for m in methods]
+        values = [_fmt(*cell_stats(cells.get((row, m), [])), row_seeds[row]) for m in methods]
         lines.append(f"| {row} | " + " | ".join(values) + " |")
     recs = payload["records"]
     episodes = sorted({r["episodes"] for r in recs})
@@ -117,7 +220,7 @@ def experiment_table(payload: dict[str, Any], figure: str | None = None) -> str:
     done, planned = len(recs), payload["planned_records"]
     lines += [
         "",
-        f"Success rate (%), mean ± standard error over {seeds} seeds; "
+        f"Success rate (%), mean ± standard error over {seeds_text} seeds; "
         f"{'/'.join(map(str, episodes)) or '?'} evaluation episodes per seed "
         f"(reset seeds from {scale['eval_seed']}); "
         f"{'/'.join(f'{s:,}' for s in steps) or '?'} gradient steps; preset `{scale['preset']}`; "
@@ -128,6 +231,8 @@ def experiment_table(payload: dict[str, Any], figure: str | None = None) -> str:
         lines.append(f"**Incomplete: {done} of {planned} planned evaluations have results.**")
     if figure:
         lines += ["", f"![{payload['experiment']}]({figure})"]
+    if curves:
+        lines += ["", f"![{payload['experiment']} learning curves]({curves})"]
     return "\n".join(lines) + "\n"
 
 
@@ -184,7 +289,64 @@ def _figure(payload: dict[str, Any]) -> bytes:
     ax.set_title(
         f"{payload['number']}. {payload['title']} ({payload['scale']['name']} scale)", fontsize=9
     )
-    ax.legend(fontsize=7, frameon=False)
+    if ax.get_legend_handles_labels()[0]:  # no results yet: no legend
+        ax.legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _curves_figure(payload: dict[str, Any]) -> bytes | None:
+    """Learning curves: one panel per row, each method's mean success over seeds (± s.e.)
+    against gradient steps; ``None`` if no record carries a curve."""
+    cells = _grouped(payload)
+    rows = [
+        r
+        for r in payload["rows"]
+        if any(curve_means(cells.get((r, m), [])) for m in payload["methods"])
+    ]
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(len(rows), 3)
+    nrows = -(-len(rows) // cols)
+    fig, axes = plt.subplots(
+        nrows, cols, figsize=(3.2 * cols, 2.5 * nrows), dpi=100, squeeze=False, sharey=True
+    )
+    for ax, row in zip(axes.flat, rows, strict=False):
+        for m in payload["methods"]:
+            points = curve_means(cells.get((row, m), []))
+            if not points:
+                continue
+            steps, mean, se, _ = map(np.array, zip(*points, strict=True))
+            ax.errorbar(
+                steps,
+                100 * mean,
+                yerr=100 * np.nan_to_num(se),
+                marker="o",
+                markersize=3,
+                capsize=2,
+                label=METHOD_NAMES.get(m, m),
+            )
+        ax.set_title(row, fontsize=8)
+        ax.set_ylim(0, 105)
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("gradient steps", fontsize=7)
+    for ax in axes.flat[len(rows) :]:
+        ax.set_visible(False)
+    axes[0][0].set_ylabel("success rate (%)", fontsize=7)
+    axes[0][0].legend(fontsize=6, frameon=False)
+    fig.suptitle(
+        f"{payload['number']}. {payload['title']}: learning curves "
+        f"({payload['scale']['name']} scale)",
+        fontsize=8,
+    )
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
@@ -213,7 +375,22 @@ def render(results_dir: str | os.PathLike[str], scale: str) -> dict[str, bytes]:
     for p in payloads:
         fig_path = f"{scale}/{p['experiment']}.png"
         files[fig_path] = _figure(p)
-        parts.append(experiment_table(p, figure=fig_path))
+        curves = _curves_figure(p)
+        curves_path = f"{scale}/{p['experiment']}_curves.png" if curves else None
+        if curves:
+            files[curves_path] = curves
+        parts.append(experiment_table(p, figure=fig_path, curves=curves_path))
+    parts += [
+        "### The claims, point by point",
+        "",
+        "Final success (%), mean ± s.e. over seeds; normalised: "
+        "`100 · (success − random) / (expert − random)` with the dataset card's reference "
+        "scores (its own env only); flat: the curve's last point within 2 s.e. of its 75% "
+        "point. Verdicts by the rule above: **holds** / **fails** needs |A − B| > 2 s.e. of "
+        "the difference and both curves flat; otherwise **not resolved** at this scale.",
+        "",
+        claims_table(payloads),
+    ]
     files[f"{scale}/tables.md"] = "\n".join(parts).encode()
     # Other matplotlib versions draw text slightly differently; the tests read this.
     files[f"{scale}/figures.txt"] = f"matplotlib {matplotlib.__version__}\n".encode()

@@ -267,11 +267,13 @@ def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) 
     exp = EXPERIMENTS[name]
     records: list[dict[str, Any]] = []
     rows: list[str] = []  # table rows in the experiment's order
+    row_seeds: dict[str, set[int]] = {}  # the seeds planned for each row
     for cell in cells:
         for target in cell.evals:
             row = cell.group if target.label == "default" else target.label
             if row not in rows:
                 rows.append(row)
+            row_seeds.setdefault(row, set()).add(cell.seed)
             rec = known.get(record_key(cell.fit_key(scale), target, scale))
             if rec is not None:
                 records.append({**rec, "experiment": name, "group": cell.group, "row": row})
@@ -283,6 +285,7 @@ def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) 
         "claim": exp.claim,
         "methods": list(exp.methods),
         "rows": rows,
+        "row_seeds": {row: len(seeds) for row, seeds in row_seeds.items()},
         "plot": exp.plot,
         "x_label": exp.x_label,
         "x_values": exp.x_values(scale),
@@ -409,11 +412,13 @@ PLAN_TRAIN_STEPS_PER_S = {
     ("paper", True, "bfloat16"): 1.6,
 }
 #: Steps/s of one ``--jobs 2`` worker (pinned to a core, one XLA thread) while the other core
-#: runs another (``bench_train.py --jobs-only``, 2 seeds x 10,000 steps, idle machine). A
-#: (preset, images, dtype) not measured falls back to the rate above, one run at a time.
+#: runs another, curve evaluations included: small state bf16 from the cpu-scale records
+#: (FetchReach, 20,000 steps in 213 s), the rest from ``bench_train.py --pinned`` and
+#: ``--jobs-only`` (synthetic data, idle machine). A (preset, images, dtype) not measured falls
+#: back to the rate above, one run at a time.
 PLAN_WORKER_STEPS_PER_S = {
-    ("small", False, "float32"): 84.0,
-    ("small", False, "bfloat16"): 115.0,
+    ("small", False, "float32"): 76.0,
+    ("small", False, "bfloat16"): 94.0,
     ("small", True, "bfloat16"): 8.8,
 }
 PLAN_EVAL_S_PER_EPISODE = {(False, False): 0.34, (False, True): 0.81, (True, False): 2.0}

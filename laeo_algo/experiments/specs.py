@@ -6,7 +6,7 @@ FetchPush-image LAEO run of the benchmark is also the "all examples" point of th
 study and the 1x point of the size study); the runner trains each distinct cell once.
 
 Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (sized so that learning happens on a
-2-core CPU machine within about 8 hours: small presets, the paper-size state datasets at 20,000
+2-core CPU machine in about 10 hours: small presets, the paper-size state datasets at 20,000
 steps and 5 seeds, the 3,966-episode image sets at 5,000 steps and 3 seeds) and ``paper`` (the
 paper's datasets and presets, 5 seeds, 8 for the multitask study; for a GPU machine).
 
@@ -60,6 +60,8 @@ class Scale:
     # experiment); an experiment marked ``headline`` always gets ``seeds``.
     image_seeds: tuple[int, ...] | None = None
     image_methods: tuple[str, ...] | None = None
+    # Seeds of an experiment's rows where they are not ``seeds`` (image rows: at most these).
+    experiment_seeds: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
     compute_dtype: str | None = None  # overrides the preset's (None: keep it)
     description: str = ""
 
@@ -81,6 +83,7 @@ class Scale:
         d = dataclasses.asdict(self)
         d["cem"] = dataclasses.asdict(self.cem)
         d["datasets"] = dict(self.datasets)
+        d["experiment_seeds"] = {k: list(v) for k, v in self.experiment_seeds.items()}
         return d
 
 
@@ -126,13 +129,16 @@ SCALES: dict[str, Scale] = {
         size_study=("fetch_push_image_10x_small", "fetch_push_image_0.1x"),
         image_seeds=(0, 1, 2),
         image_methods=("laeo", "oril"),
+        # 3 seeds (a comparison, not a headline claim) keep the total near the 8-hour budget.
+        experiment_seeds={"data_quality": (0, 1, 2)},
         # bf16 in, f32 accumulate: 1.4x the f32 steps/s of a small run pinned to one core.
         compute_dtype="bfloat16",
         description=(
-            "2-core CPU, about 8 h: small presets (hidden 256, repr 64, batch 256 state / 64 "
+            "2-core CPU, about 10 h with --jobs 2: small presets (hidden 256, repr 64, batch 256 state / 64 "
             "image, bf16); the paper-size state datasets (4,000 episodes), 20,000 steps, 5 "
-            "seeds; image sets of 3,966-4,000 episodes, 5,000 steps, LAEO and ORIL, 3 seeds "
-            "(the occluded camera 5); 50 evaluation episodes at 25/50/75/100% of each run"
+            "seeds (data quality 3); image sets of 3,966-4,000 episodes, 5,000 steps, LAEO and "
+            "ORIL, 3 seeds (the occluded camera 5); 50 evaluation episodes at 25/50/75/100% of "
+            "each run"
         ),
     ),
     "paper": Scale(
@@ -228,6 +234,17 @@ class Cell:
 
 
 @dataclass(frozen=True)
+class Comparison:
+    """One point of a claim: the paper says (``row_a``, ``method_a``) succeeds more often than
+    (``row_b``, ``method_b``); rows are table rows of the experiment."""
+
+    row_a: str
+    method_a: str
+    row_b: str
+    method_b: str
+
+
+@dataclass(frozen=True)
 class Experiment:
     """One of the paper's experiments: its cells, its claim, and how to draw it."""
 
@@ -240,6 +257,23 @@ class Experiment:
     plot: str = "bars"  # "bars" (groups on x) or "lines" (numeric x from x_values)
     x_label: str = ""
     x_values: Callable[[Scale], dict[str, float]] = field(default=lambda s: {})
+    # The claim point by point, from the table rows (in order) of a results file.
+    comparisons: Callable[[list[str]], list[Comparison]] = field(default=lambda rows: [])
+
+
+def _versus(rows: list[str], pairs: list[tuple[str, str]]) -> list[Comparison]:
+    """``method_a`` above ``method_b`` on every row, for each pair."""
+    return [Comparison(r, a, r, b) for r in rows for a, b in pairs]
+
+
+#: The benchmark's claim: LAEO above ORIL and PURL, and every example-based method above BC.
+_BENCHMARK_PAIRS = [
+    ("laeo", "oril"),
+    ("laeo", "purl"),
+    ("laeo", "bc"),
+    ("oril", "bc"),
+    ("purl", "bc"),
+]
 
 
 def is_image_dataset(dataset: str) -> bool:
@@ -272,9 +306,9 @@ def _grid(
         dataset = scale.dataset(base)
         if dataset is None:
             continue
-        seeds, kept = scale.seeds, methods
+        seeds, kept = scale.experiment_seeds.get(experiment, scale.seeds), methods
         if is_image_dataset(dataset) and not headline:
-            seeds = scale.image_seeds or seeds
+            seeds = tuple(s for s in scale.image_seeds or seeds if s in seeds)
             kept = tuple(m for m in methods if m in (scale.image_methods or methods))
         cells.extend(
             Cell(experiment, label, dataset, method, seed, n) for method in kept for seed in seeds
@@ -412,6 +446,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "SawyerWindowOpen; all example-based methods above BC.",
             BASELINES,
             lambda s: _grid("benchmark", BENCHMARK_TASKS, BASELINES, s),
+            comparisons=lambda rows: _versus(rows, _BENCHMARK_PAIRS),
         ),
         Experiment(
             "data_quality",
@@ -420,6 +455,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "LAEO still matches or beats the baselines on the hard datasets.",
             BASELINES,
             lambda s: _grid("data_quality", HARD_TASKS, BASELINES, s),
+            comparisons=lambda rows: _versus(rows, [("laeo", m) for m in ("oril", "purl", "bc")]),
         ),
         Experiment(
             "success_examples",
@@ -431,6 +467,11 @@ EXPERIMENTS: dict[str, Experiment] = {
             plot="lines",
             x_label="success examples",
             x_values=_examples_x,
+            # With one example LAEO above ORIL; ORIL with all examples above ORIL with one.
+            comparisons=lambda rows: [
+                Comparison(rows[0], "laeo", rows[0], "oril"),
+                Comparison(rows[-1], "oril", rows[0], "oril"),
+            ],
         ),
         Experiment(
             "dataset_size",
@@ -442,6 +483,11 @@ EXPERIMENTS: dict[str, Experiment] = {
             plot="lines",
             x_label="dataset episodes",
             x_values=_size_x,
+            # LAEO improves from the smallest to the largest set, and beats ORIL on the largest.
+            comparisons=lambda rows: [
+                Comparison(rows[-1], "laeo", rows[0], "laeo"),
+                Comparison(rows[-1], "laeo", rows[-1], "oril"),
+            ],
         ),
         Experiment(
             "partial_observability",
@@ -456,6 +502,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 s,
                 headline=True,
             ),
+            comparisons=lambda rows: _versus(rows, [("laeo", "oril")]),
         ),
         Experiment(
             "random_x",
@@ -465,6 +512,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "extrapolation X positions.",
             ("laeo", "gcrl"),
             _random_x_cells,
+            comparisons=lambda rows: _versus(rows, [("laeo", "gcrl")]),
         ),
         Experiment(
             "multitask",
@@ -473,6 +521,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "CEM over one critic reaches non-zero success on all six tasks; random actions 0%.",
             ("cem", "random"),
             _multitask_cells,
+            comparisons=lambda rows: _versus(rows, [("cem", "random")]),
         ),
     ]
 }
