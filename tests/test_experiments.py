@@ -203,10 +203,10 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
     written = write_report(tmp_path, "tiny")
     figures = {p.name for p in written if p.suffix == ".png"}
     assert {f"{n}.png" for n in EXPERIMENTS} <= figures
-    # A learning-curve figure for every experiment whose records carry curves (not planners).
-    assert {f"{n}_curves.png" for n in EXPERIMENTS if n != "multitask"} == figures - {
-        f"{n}.png" for n in EXPERIMENTS
-    }
+    # A learning-curve figure for every experiment whose records carry curves: the trained
+    # policy on its dataset's own env (not planners, not RandomX's evaluations elsewhere).
+    with_curves = {n for n in EXPERIMENTS if n not in ("multitask", "random_x")}
+    assert {f"{n}_curves.png" for n in with_curves} == figures - {f"{n}.png" for n in EXPERIMENTS}
     tables = (tmp_path / "tiny" / "tables.md").read_text()
     assert "### The claims, point by point" in tables and "LAEO (FetchReach)" in tables
     assert render(tmp_path, "tiny") == render(tmp_path, "tiny")
@@ -334,3 +334,4 @@ def test_verdicts_follow_the_rule_fixed_before_the_runs():
     # A clear difference while one side still rises is not resolved either.
     assert verdict(_recs([0.6, 0.62], rising), low) == ("not resolved", "still moving: a")
     assert verdict(high, _recs([0.1])) == ("not resolved", "fewer than 2 seeds")
+    assert verdict(high, []) == ("not resolved", "not run yet")

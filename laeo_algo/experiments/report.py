@@ -114,6 +114,8 @@ def verdict(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> tuple[str, str]
     larger than 2 standard errors of the difference and both curves flat over their last
     quarter; anything else is "not resolved"."""
     (ma, sa, na), (mb, sb, nb) = cell_stats(a), cell_stats(b)
+    if na == 0 or nb == 0:
+        return "not resolved", "not run yet"
     if na < 2 or nb < 2:
         return "not resolved", "fewer than 2 seeds"
     diff, se_diff = ma - mb, float(np.hypot(sa, sb))
