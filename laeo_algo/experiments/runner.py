@@ -413,13 +413,14 @@ PLAN_TRAIN_STEPS_PER_S = {
 }
 #: Steps/s of one ``--jobs 2`` worker (pinned to a core, one XLA thread) while the other core
 #: runs another, curve evaluations included: small state bf16 from the cpu-scale records
-#: (FetchReach, 20,000 steps in 213 s), the rest from ``bench_train.py --pinned`` and
-#: ``--jobs-only`` (synthetic data, idle machine). A (preset, images, dtype) not measured falls
-#: back to the rate above, one run at a time.
+#: (FetchReach, 20,000 steps in 213 s; ``bench_train.py --pinned`` gives 119 on synthetic data
+#: without evaluations), the rest from ``--pinned`` (image: 9.0) and ``--jobs-only`` (f32 with
+#: start-up: 76) on an idle machine. A (preset, images, dtype) not measured falls back to the
+#: rate above, one run at a time.
 PLAN_WORKER_STEPS_PER_S = {
     ("small", False, "float32"): 76.0,
     ("small", False, "bfloat16"): 94.0,
-    ("small", True, "bfloat16"): 8.8,
+    ("small", True, "bfloat16"): 9.0,
 }
 PLAN_EVAL_S_PER_EPISODE = {(False, False): 0.34, (False, True): 0.81, (True, False): 2.0}
 PLAN_BUILD_EPISODES_PER_S = {False: 24.0, True: 7.3}
