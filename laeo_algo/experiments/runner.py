@@ -422,6 +422,9 @@ PLAN_WORKER_STEPS_PER_S = {
     ("small", False, "bfloat16"): 94.0,
     ("small", True, "bfloat16"): 9.0,
 }
+#: A method's training time relative to LAEO's at the same steps (the cpu-scale records of
+#: FetchReach and FetchPush, 20,000 steps, curve evaluations included; other methods: 1).
+PLAN_METHOD_COST = {"laeo": 1.0, "oril": 0.73, "purl": 0.78, "bc": 0.17}
 PLAN_EVAL_S_PER_EPISODE = {(False, False): 0.34, (False, True): 0.81, (True, False): 2.0}
 PLAN_BUILD_EPISODES_PER_S = {False: 24.0, True: 7.3}
 
@@ -497,7 +500,8 @@ def plan(
                 rate = (PLAN_WORKER_STEPS_PER_S if side_by_side > 1 else PLAN_TRAIN_STEPS_PER_S)[
                     key
                 ]
-                seconds += cell.steps(sc) / rate / side_by_side
+                cost = PLAN_METHOD_COST.get(cell.method, 1.0)
+                seconds += cost * cell.steps(sc) / rate / side_by_side
                 if sc.curve_points > 1:  # the curve's evaluations along the run
                     per = PLAN_EVAL_S_PER_EPISODE[(False, image)]
                     seconds += sc.curve_points * sc.eval_episodes * per / side_by_side

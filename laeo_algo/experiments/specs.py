@@ -6,7 +6,7 @@ FetchPush-image LAEO run of the benchmark is also the "all examples" point of th
 study and the 1x point of the size study); the runner trains each distinct cell once.
 
 Scales: ``tiny`` (a smoke test: seconds per cell), ``cpu`` (sized so that learning happens on a
-2-core CPU machine in about 10 hours: small presets, the paper-size state datasets at 20,000
+2-core CPU machine in about 9 hours: small presets, the paper-size state datasets at 20,000
 steps and 5 seeds, the 3,966-episode image sets at 5,000 steps and 3 seeds) and ``paper`` (the
 paper's datasets and presets, 5 seeds, 8 for the multitask study; for a GPU machine).
 
@@ -134,7 +134,7 @@ SCALES: dict[str, Scale] = {
         # bf16 in, f32 accumulate: 1.4x the f32 steps/s of a small run pinned to one core.
         compute_dtype="bfloat16",
         description=(
-            "2-core CPU, about 10 h with --jobs 2: small presets (hidden 256, repr 64, batch 256 state / 64 "
+            "2-core CPU, about 9 h with --jobs 2: small presets (hidden 256, repr 64, batch 256 state / 64 "
             "image, bf16); the paper-size state datasets (4,000 episodes), 20,000 steps, 5 "
             "seeds (data quality 3); image sets of 3,966-4,000 episodes, 5,000 steps, LAEO and "
             "ORIL, 3 seeds (the occluded camera 5); 50 evaluation episodes at 25/50/75/100% of "
