@@ -244,6 +244,14 @@ def print_jobs(jobs: dict[str, Any]) -> None:
     )
 
 
+def store_entry(path: Path, key: str, entry: dict[str, Any]) -> None:
+    """Set one entry (with the load record) of the results JSON, keeping the others."""
+    report = json.loads(path.read_text()) if path.exists() else {}
+    report[key] = {**entry, **load_record()}
+    path.write_text(json.dumps(report, indent=2))
+    print(f"\nwrote the {key} entry of {path}")
+
+
 LEARNING_RESULTS = Path(__file__).parent / "results" / "bench_train_learning.json"
 
 
@@ -351,19 +359,13 @@ def main() -> None:
         for r in pinned:
             per = " + ".join(f"{v:.1f}" for v in r["steps_per_s_per_worker"])
             print(f"{r['case']:<20} {r['dtype']:<9} {per:>22} {r['steps_per_s_total']:>8.1f}")
-        report = json.loads(args.out.read_text()) if args.out.exists() else {}
-        report["pinned"] = {"seconds": args.seconds, "rows": pinned, **load_record()}
-        args.out.write_text(json.dumps(report, indent=2))
-        print(f"\nwrote the pinned entry of {args.out}")
+        store_entry(args.out, "pinned", {"seconds": args.seconds, "rows": pinned})
         return
     if args.jobs_only:
         jobs = bench_jobs(args.jobs_steps, dtype=args.jobs_dtype)
         print_jobs(jobs)
-        report = json.loads(args.out.read_text()) if args.out.exists() else {}
         key = "jobs" if args.jobs_dtype == "float32" else f"jobs_{args.jobs_dtype}"
-        report[key] = {**jobs, **load_record()}
-        args.out.write_text(json.dumps(report, indent=2))
-        print(f"\nwrote the jobs entry of {args.out}")
+        store_entry(args.out, key, jobs)
         return
     peaks = {dt: matmul_peak(dt) for dt in DTYPES}
     rows = []

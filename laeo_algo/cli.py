@@ -189,29 +189,20 @@ def _reproduce(args: argparse.Namespace) -> None:
     from laeo_algo.experiments.specs import EXPERIMENTS
 
     names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
+    # What the plan and the run share: which runs, where, how many at once.
+    common = {"data_root": args.data_dir, "groups": args.rows, "jobs": args.jobs}
     if args.plan:
         from laeo_algo.experiments.runner import plan
 
-        print(
-            plan(
-                names,
-                args.scale,
-                args.out,
-                data_root=args.data_dir,
-                groups=args.rows,
-                jobs=args.jobs,
-            )
-        )
+        print(plan(names, args.scale, args.out, **common))
         return
     paths = run_experiments(
         names,
         args.scale,
         args.out,
-        jobs=args.jobs,
         force=args.force,
-        data_root=args.data_dir,
         progress=not args.no_progress,
-        groups=args.rows,
+        **common,
     )
     for path in write_report(args.out, args.scale):
         print(f"wrote {path}")

@@ -238,6 +238,17 @@ def experiment_table(
     return "\n".join(lines) + "\n"
 
 
+def _png(fig: Any) -> bytes:
+    """A figure's PNG bytes (no software tag, so the bytes depend on the plot only); closes it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
 def _figure(payload: dict[str, Any]) -> bytes:
     import matplotlib
 
@@ -293,11 +304,7 @@ def _figure(payload: dict[str, Any]) -> bytes:
     )
     if ax.get_legend_handles_labels()[0]:  # no results yet: no legend
         ax.legend(fontsize=7, frameon=False)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return _png(fig)
 
 
 def _curves_figure(payload: dict[str, Any]) -> bytes | None:
@@ -349,11 +356,7 @@ def _curves_figure(payload: dict[str, Any]) -> bytes | None:
         f"({payload['scale']['name']} scale)",
         fontsize=8,
     )
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return _png(fig)
 
 
 def render(results_dir: str | os.PathLike[str], scale: str) -> dict[str, bytes]:

@@ -441,8 +441,9 @@ def plan(
     """What :func:`run_experiments` would do, without running or building anything: per
     experiment its training runs still to do (shared runs counted once, where first listed),
     the datasets to build, and the expected wall time from :data:`PLAN_TRAIN_STEPS_PER_S` and
-    the other measured rates (runs and evaluations divided by :data:`PLAN_JOBS_SPEEDUP` with
-    ``jobs`` 2 or more)."""
+    the other measured rates (with ``jobs`` 2 or more, runs side by side at
+    :data:`PLAN_WORKER_STEPS_PER_S`). ``groups``: only those rows, as in
+    :func:`run_experiments`."""
     from laeo_data import recipes
     from laeo_data.paths import data_dir as default_root
 
@@ -453,7 +454,8 @@ def plan(
     if unknown:
         raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
     sc = SCALES[scale]
-    todo = set(_select_groups({n: EXPERIMENTS[n].cells(sc) for n in names}, groups))
+    cells_of = {n: EXPERIMENTS[n].cells(sc) for n in names}
+    todo = set(_select_groups(cells_of, groups))
     workers = effective_jobs(jobs, 2)
     root = Path(data_root) if data_root is not None else default_root()
     known = _load_records(Path(out), scale)
@@ -474,7 +476,7 @@ def plan(
     for name in names:
         runs, evals, seconds = 0, 0, 0.0
         builds: list[str] = []
-        for cell in EXPERIMENTS[name].cells(sc):
+        for cell in cells_of[name]:
             if cell not in todo:
                 continue
             recipe, sha = facts(cell.dataset)
@@ -511,8 +513,8 @@ def plan(
                 seconds += sc.episodes_for(t.policy) * per / side_by_side
                 evals += 1
         total_s += seconds
-        steps = sorted({c.steps(sc) for c in EXPERIMENTS[name].cells(sc)})
-        seeds = sorted({c.seed for c in EXPERIMENTS[name].cells(sc)})
+        steps = sorted({c.steps(sc) for c in cells_of[name]})
+        seeds = sorted({c.seed for c in cells_of[name]})
         lines.append(
             f"  {name}: {runs} training runs to do ({', '.join(f'{s:,}' for s in steps)} steps; "
             f"seeds {seeds}), {evals} evaluations, about {_minutes(seconds)}"

@@ -301,11 +301,21 @@ def _grid(
 
     Image groups get the scale's image seeds and methods unless the experiment is a
     ``headline`` claim; groups whose dataset the scale leaves out are skipped."""
+    named = [(label, scale.dataset(base), n) for label, base, n in groups]
+    return _rows(experiment, [g for g in named if g[1] is not None], methods, scale, headline)
+
+
+def _rows(
+    experiment: str,
+    groups: list[tuple[str, str, int | None]],
+    methods: tuple[str, ...],
+    scale: Scale,
+    headline: bool = False,
+) -> list[Cell]:
+    """Cells of every (group, method, seed); a group is (label, dataset, num examples). An
+    image row gets the scale's image seeds and methods unless ``headline``."""
     cells = []
-    for label, base, n in groups[: scale.max_groups]:
-        dataset = scale.dataset(base)
-        if dataset is None:
-            continue
+    for label, dataset, n in groups[: scale.max_groups]:
         seeds, kept = scale.experiment_seeds.get(experiment, scale.seeds), methods
         if is_image_dataset(dataset) and not headline:
             seeds = tuple(s for s in scale.image_seeds or seeds if s in seeds)
@@ -371,15 +381,9 @@ def size_label(dataset: str) -> str:
 
 
 def _size_cells(scale: Scale) -> list[Cell]:
-    # Every dataset of the size study is its own group, named by it (not by a paper base).
+    # Every dataset of the size study is its own row, named by it (not by a paper base).
     groups = [(size_label(ds), ds, None) for ds in _size_datasets(scale)]
-    cells = []
-    for label, ds, _ in groups[: scale.max_groups]:
-        seeds = scale.image_seeds or scale.seeds
-        cells.extend(
-            Cell("dataset_size", label, ds, m, s, None) for m in ("laeo", "oril") for s in seeds
-        )
-    return cells
+    return _rows("dataset_size", groups, ("laeo", "oril"), scale)
 
 
 def _size_x(scale: Scale) -> dict[str, float]:
