@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any, ClassVar, Protocol
 
 import gymnasium as gym
@@ -110,3 +111,30 @@ def quiet_farama_notice() -> None:
     except ImportError:
         return
     notifications.pop("gymnasium_robotics", None)
+
+
+#: Modules :func:`release_import_tracebacks` has already scanned.
+_SCANNED_MODULES: set[str] = set()
+
+
+def release_import_tracebacks() -> None:
+    """Drop the tracebacks of the import errors that modules keep as globals.
+
+    gymnasium-robotics (``MUJOCO_PY_IMPORT_ERROR``) and PyOpenGL (``_IMPORT_ERROR``) store the
+    ``ImportError`` of an optional dependency, traceback included. The traceback's frames link
+    back (``f_back``) through every frame that was on the stack at the first import, locals and
+    all: when that import runs inside ``laeo_algo.fit`` (its first ``gym.make``), the whole
+    training set, gigabytes of frames, stays in memory for the rest of the process, and a
+    worker's second image run holds two. The exceptions keep their messages. Each module is
+    scanned once; call this right after code that may import such modules for the first time.
+    """
+    for name, module in list(sys.modules.items()):
+        if name in _SCANNED_MODULES or module is None:
+            continue
+        _SCANNED_MODULES.add(name)
+        for value in list(getattr(module, "__dict__", {}).values()):
+            seen = set()
+            while isinstance(value, BaseException) and id(value) not in seen:
+                seen.add(id(value))
+                value.__traceback__ = None
+                value = value.__cause__ or value.__context__

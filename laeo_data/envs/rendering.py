@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from laeo_data._gl import gl_help
+from laeo_data.envs.base import release_import_tracebacks
 
 
 @dataclass(frozen=True)
@@ -150,6 +151,7 @@ class OffscreenRenderer:
                 )
             except Exception as exc:  # any backend failure: EGL/OSMesa missing, no device, ...
                 raise gl_help(os.environ.get("MUJOCO_GL"), exc) from exc
+            release_import_tracebacks()  # PyOpenGL keeps the ImportError of its accelerator
             _register_exit_hook()
         return self._renderer
 

@@ -10,12 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from laeo_data.envs.base import quiet_farama_notice
+from laeo_data.envs.base import quiet_farama_notice, release_import_tracebacks
 
 quiet_farama_notice()  # before gymnasium_robotics is imported
 
 from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv  # noqa: E402
 from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
+
+release_import_tracebacks()  # gymnasium_robotics keeps the ImportError of mujoco_py
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,12 @@ from metaworld.envs.sawyer_drawer_close_v3 import SawyerDrawerCloseEnvV3
 from metaworld.envs.sawyer_window_open_v3 import SawyerWindowOpenEnvV3
 from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
-from laeo_data.envs.base import LAEOEnv, ScriptedExpert, check_action
+from laeo_data.envs.base import (
+    LAEOEnv,
+    ScriptedExpert,
+    check_action,
+    release_import_tracebacks,
+)
 from laeo_data.envs.rendering import OffscreenRenderer
 from laeo_data.envs.sawyer.experts import drawer_expert, window_open_expert
 from laeo_data.envs.sawyer.tasks import (
@@ -61,6 +66,8 @@ from laeo_data.envs.sawyer.tasks import (
     parse_x_positions,
     x_split,
 )
+
+release_import_tracebacks()  # what metaworld and its dependencies imported
 
 
 def _make_metaworld(cls: type[SawyerXYZEnv], rand_vec: tuple[float, ...]) -> SawyerXYZEnv:
