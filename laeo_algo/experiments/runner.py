@@ -130,7 +130,7 @@ def run_fit(
         progress=False,
     )
     train_seconds = time.perf_counter() - started  # includes the curve's evaluations
-    curve = _curve(agent.log) if every else None
+    curve = learning_curve(agent.log) if every else None
     fit_key = cell.fit_key(scale)
     records = []
     for target in targets:
@@ -190,7 +190,7 @@ def run_fit(
     return records
 
 
-def _curve(log: Any) -> list[dict[str, Any]]:
+def learning_curve(log: Any) -> list[dict[str, Any]]:
     """The periodic evaluations of a run, each with the training metrics logged nearest to its
     step (the critic's in-batch accuracy tells whether a contrastive critic still learns)."""
     points = []
