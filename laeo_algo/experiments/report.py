@@ -77,7 +77,7 @@ def _fmt(mean: float, se: float, n: int, planned: int) -> str:
     if n == 0:
         return "—"
     text = f"{100 * mean:.1f}" + (f" ± {100 * se:.1f}" if np.isfinite(se) else "")
-    return text if n == planned else f"{text} ({n} seeds)"
+    return text if n == planned else f"{text} ({n} seed{'' if n == 1 else 's'})"
 
 
 def curve_means(records: list[dict[str, Any]]) -> list[tuple[int, float, float, int]]:
