@@ -312,6 +312,26 @@ def _recs(finals, curves=None):
     ]
 
 
+def test_claims_say_which_missing_side_the_scale_does_not_plan():
+    from laeo_algo.experiments.report import claims_table
+
+    rec = {"row": "FetchReach-image", "method": "laeo", "success_rate": 1.0, "dataset": "d"}
+    payload = _payload([rec, {**rec, "success_rate": 0.9}]) | {
+        "experiment": "benchmark",
+        "number": 1,
+        "rows": ["FetchReach-image"],
+    }
+    lines = claims_table([payload]).splitlines()
+
+    def why(other: str) -> str:
+        (line,) = [ln for ln in lines if f"above {other} (FetchReach-image)" in ln]
+        return line.rsplit("**", 1)[1]
+
+    # The cpu scale trains LAEO and ORIL on image rows: ORIL is due, BC is not part of it.
+    assert why("ORIL") == " (not run yet) |"
+    assert why("BC") == " (not in this scale's runs) |"
+
+
 def test_verdicts_follow_the_rule_fixed_before_the_runs():
     from laeo_algo.experiments.report import curve_flat, verdict
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from laeo_algo.experiments.specs import EXPERIMENTS, Comparison
+from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Comparison
 
 METHOD_NAMES = {
     "laeo": "LAEO",
@@ -146,7 +146,7 @@ def claims_table(payloads: list[dict[str, Any]]) -> str:
     ]
     flat_text = {True: "yes", False: "no", None: "n/a"}
     for p in payloads:
-        cells = _grouped(p)
+        cells, planned = _grouped(p), _planned_cells(p)
         for c in EXPERIMENTS[p["experiment"]].comparisons(p["rows"]):
             a, b = cells.get((c.row_a, c.method_a), []), cells.get((c.row_b, c.method_b), [])
             if not a and not b:
@@ -166,12 +166,28 @@ def claims_table(payloads: list[dict[str, Any]]) -> str:
             )
             flats = " / ".join(flat_text[curve_flat(r)] if r else "—" for r in (a, b))
             word, why = verdict(a, b)
+            absent = [
+                (r, m)
+                for recs, r, m in ((a, c.row_a, c.method_a), (b, c.row_b, c.method_b))
+                if not recs
+            ]
+            if planned is not None and any(cell not in planned for cell in absent):
+                why = "not in this scale's runs"
             lines.append(
                 f"| {p['number']} | {_side(c, 'a')} above {_side(c, 'b')} | "
                 f"{_fmt(ma, sa, na, na)} | {_fmt(mb, sb, nb, nb)} | {diff} | {norm} | {flats} | "
                 f"**{word}**{f' ({why})' if why else ''} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _planned_cells(payload: dict[str, Any]) -> set[tuple[str, str]] | None:
+    """(row, method) of every run the payload's scale plans; ``None`` for a scale this code
+    does not define."""
+    scale = SCALES.get(payload["scale"]["name"])
+    if scale is None:
+        return None
+    return {(cell.group, cell.method) for cell in EXPERIMENTS[payload["experiment"]].cells(scale)}
 
 
 def _side(c: Comparison, side: str) -> str:
