@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from laeo_algo.agents.base import (
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
 from laeo_algo.errors import RunError
 from laeo_algo.evaluate import EvalResult, evaluate
+from laeo_algo.metrics import METRICS_FILE, MetricsStream
 from laeo_algo.normalization import ObsNormalizer
 from laeo_algo.registry import agent_class, config_from_meta, get_config
 from laeo_algo.train import TrainLog, train_loop
@@ -194,11 +196,15 @@ def fit(
     eval_episodes: int = 10,
     eval_seed: int = 10_000,
     eval_env: Any = None,
+    on_eval: Callable[[Agent], dict[str, Any]] | None = None,
     checkpoint_dir: str | os.PathLike[str] | None = None,
     checkpoint_every: int = 10_000,
     resume: bool = True,
     log_every: int = 100,
     progress: bool = True,
+    metrics_path: str | os.PathLike[str] | None = None,
+    tensorboard_dir: str | os.PathLike[str] | None = None,
+    announce: str | None = None,
 ) -> Agent:
     """Train LAEO or a baseline on a ``laeo_data`` :class:`Dataset`.
 
@@ -220,10 +226,21 @@ def fit(
             ``None``, the dataset's env when it records one; 0 disables.
         eval_episodes, eval_seed: episodes per evaluation and the first reset seed (see
             :func:`laeo_algo.evaluate` for the protocol).
+        on_eval: called with the agent at every evaluation; the JSON-able dict it returns is
+            kept with that evaluation in ``agent.log.evals`` (e.g.
+            :func:`laeo_algo.diagnostics.critic_diagnostics` along a learning curve).
         checkpoint_dir: where ``checkpoint.msgpack`` is written (every ``checkpoint_every`` steps
             and at the end); with ``resume`` an existing checkpoint there is continued
             bit-for-bit.
+        log_every: average the metrics over this many steps per logged record.
         progress: show a tqdm bar with steps/s and losses.
+        metrics_path: append one JSON line per logged record there
+            (:class:`laeo_algo.metrics.MetricsStream`: step, wall time, every loss and metric,
+            evaluation results); default ``checkpoint_dir/metrics.jsonl`` when there is a
+            ``checkpoint_dir``, else none. A resumed run keeps the lines up to its checkpoint.
+        tensorboard_dir: also write TensorBoard events there (needs ``tensorboardX``).
+        announce: print this, then the steps left and the expected wall time (measured on a
+            short warm-up), before training; the CLI says so why it chose its preset.
 
     State observations are standardised with the train split's mean and std unless the config
     says ``normalize_obs=False``; the statistics are stored in the agent and its checkpoints.
@@ -283,14 +300,29 @@ def fit(
                 )
         state = restore_state(state, raw)
     state = impl.prepare(state, data)
-    if auto:
+    if auto or announce is not None:
         left = max(total - int(state.step), 0)
         eta = _estimate_seconds(impl, state, data, cfg.steps_per_call, left) if left else 0.0
-        print(
-            f"laeo_algo.fit: no config given, using the {config!r} preset ({reason}); "
-            f"{left:,} steps, expected about {_format_duration(eta)} of training"
-            + (" (config='paper' forces the paper preset)" if config != "paper" else ""),
-            flush=True,
+        if announce is not None:
+            print(
+                f"{announce}; {left:,} steps, expected about {_format_duration(eta)} of training",
+                flush=True,
+            )
+        else:
+            print(
+                f"laeo_algo.fit: no config given, using the {config!r} preset ({reason}); "
+                f"{left:,} steps, expected about {_format_duration(eta)} of training"
+                + (" (config='paper' forces the paper preset)" if config != "paper" else ""),
+                flush=True,
+            )
+    if metrics_path is None and checkpoint_dir is not None:
+        metrics_path = Path(checkpoint_dir) / METRICS_FILE
+    stream = None
+    if metrics_path is not None:
+        stream = MetricsStream(metrics_path, int(state.step), tensorboard_dir)
+    elif tensorboard_dir is not None:
+        stream = MetricsStream(
+            Path(tensorboard_dir) / METRICS_FILE, int(state.step), tensorboard_dir
         )
 
     eval_fn = None
@@ -300,23 +332,30 @@ def fit(
     if eval_every > 0 and env is not None:
 
         def eval_fn(s: TrainState) -> dict[str, Any]:
-            res: EvalResult = evaluate(Agent(impl, s, meta), env, eval_episodes, eval_seed)
-            return {"success_rate": res.success_rate, "stderr": res.stderr}
+            now = Agent(impl, s, meta)
+            res: EvalResult = evaluate(now, env, eval_episodes, eval_seed)
+            extra = on_eval(now) if on_eval is not None else {}
+            return {"success_rate": res.success_rate, "stderr": res.stderr, **extra}
 
-    state, log = train_loop(
-        impl,
-        state,
-        data,
-        steps=total,
-        steps_per_call=cfg.steps_per_call,
-        eval_fn=eval_fn,
-        eval_every=eval_every,
-        checkpoint_path=ckpt,
-        checkpoint_every=checkpoint_every,
-        checkpoint_meta=lambda s: meta,
-        log_every=log_every,
-        progress=progress,
-    )
+    try:
+        state, log = train_loop(
+            impl,
+            state,
+            data,
+            steps=total,
+            steps_per_call=cfg.steps_per_call,
+            eval_fn=eval_fn,
+            eval_every=eval_every,
+            checkpoint_path=ckpt,
+            checkpoint_every=checkpoint_every,
+            checkpoint_meta=lambda s: meta,
+            log_every=log_every,
+            progress=progress,
+            on_log=None if stream is None else stream.write,
+        )
+    finally:
+        if stream is not None:
+            stream.close()
     if env is not None and eval_env is None:
         env.close()
     return Agent(impl, state, meta, log)

@@ -49,6 +49,7 @@ def train_loop(
     log_every: int = 100,
     progress: bool = True,
     log: TrainLog | None = None,
+    on_log: Callable[[dict[str, Any]], Any] | None = None,
 ) -> tuple[TrainState, TrainLog]:
     """Train from ``state.step`` to ``steps`` total gradient steps.
 
@@ -56,6 +57,11 @@ def train_loop(
     resumed run executes exactly the same programs as an uninterrupted one. Losses are checked
     after every chunk; on a NaN/inf a :class:`NonFiniteLossError` is raised before anything is
     saved, so the last checkpoint on disk is the last good state.
+
+    ``on_log`` (e.g. :meth:`laeo_algo.metrics.MetricsStream.write`) gets one record per logged
+    step: ``step``, the mean metrics since the last record and, at an evaluation, its results
+    as ``eval_<key>``. A step is handed over once, after its evaluation and before its
+    checkpoint.
     """
     log = log or TrainLog()
     step = int(state.step)
@@ -96,10 +102,12 @@ def train_loop(
             prev, step = step, step + n
             pending.append({k: float(np.mean(v)) for k, v in host.items()})
             bar.update(n)
+            record: dict[str, Any] = {}
             if _crossed(prev, step, log_every) or step == steps:
                 mean = {k: float(np.mean([p[k] for p in pending])) for k in pending[0]}
                 pending = []
                 log.metrics.append({"step": step, **mean})
+                record.update(mean)
                 bar.set_postfix(
                     {
                         k: f"{mean[k]:.3g}"
@@ -112,10 +120,13 @@ def train_loop(
             ):
                 result = {"step": step, **eval_fn(state)}
                 log.evals.append(result)
+                record.update({f"eval_{k}": v for k, v in result.items() if k != "step"})
                 bar.write(
                     f"step {step}: "
                     + ", ".join(f"{k}={v:.3g}" for k, v in result.items() if isinstance(v, float))
                 )
+            if record and on_log is not None:
+                on_log({"step": step, **record})
             if _crossed(prev, step, checkpoint_every) or step == steps:
                 save(state)
     finally:
