@@ -266,9 +266,15 @@ def fit(
     normalizer = None
     if cfg.normalize_obs and not dataset.is_image:
         normalizer = ObsNormalizer.from_observations(dataset.train.observations)
-    # Only the oracle-reward baseline uploads the success flags; the others cannot read them.
+    # Only the oracle references (needs_success) upload or read the success flags.
+    train = dataset.train
+    keep = agent_cls.training_episodes(train)
+    if keep is not None:
+        if not np.any(keep):
+            raise RunError(f"method {method!r} found no episode of the train split to train on")
+        train = train.select_episodes(keep)
     data = device_data(
-        dataset.train,
+        train,
         examples,
         use_images=dataset.is_image,
         with_success=agent_cls.needs_success,

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from laeo_algo.agents.base import AgentBase, ConfigMixin, config_to_dict
-from laeo_algo.agents.bc import BCAgent
+from laeo_algo.agents.bc import BCAgent, BCSuccessAgent
 from laeo_algo.agents.gcrl import GCRLAgent
 from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.agents.oril import ORILAgent
@@ -24,6 +24,7 @@ _AGENT_CLASSES: tuple[type[AgentBase], ...] = (
     TD3BCOracleAgent,
     ORILAgent,
     PURLAgent,
+    BCSuccessAgent,
 )
 
 #: method name -> agent class (its ``config_class`` and ``presets`` travel with it).

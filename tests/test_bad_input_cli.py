@@ -191,6 +191,11 @@ def test_laeo_train_too_many_success_examples(root, toy, tmp_path, capsys):
         (["--eval-every", "-1"], ["--eval-every"]),
         (["--method", "nope"], ["--method"]),
         (["--method", "bc", "--actor-variant", "jensen"], ["--actor-variant", "--method bc"]),
+        (
+            ["--method", "oril", "--critic-variant", "td_infonce"],
+            ["--critic-variant", "--method oril"],
+        ),
+        (["--critic-variant", "td"], ["--critic-variant"]),
     ],
 )
 def test_laeo_train_bad_arguments(root, toy, tmp_path, capsys, extra, needles):

@@ -68,7 +68,7 @@ def test_bce_and_pu_losses_match_numpy() -> None:
 
 
 def test_registry_and_presets() -> None:
-    assert set(METHODS) == {"laeo", "gcrl", "bc", "td3bc_oracle", "oril", "purl"}
+    assert set(METHODS) == {"laeo", "gcrl", "bc", "td3bc_oracle", "oril", "purl", "bc_success"}
     for m in METHODS:
         assert AGENTS[m].config_class is CONFIG_CLASSES[m] and AGENTS[m].name == m
         for preset in ("paper", "small"):
@@ -182,6 +182,24 @@ def test_oracle_requires_and_uses_success(ds) -> None:
         _fit(_with_success(ds, None), "td3bc_oracle")
     a = _fit(ds, "td3bc_oracle")
     assert not _same(a, _fit(_with_success(ds, ~ds.train.success), "td3bc_oracle"))
+
+
+def test_bc_success_trains_on_the_succeeding_episodes_only(ds) -> None:
+    assert AGENTS["bc_success"].needs_success
+    ok = ds.train.episode_success()
+    assert 0 < ok.sum() < len(ok)
+    raw = {"normalize_obs": False}  # the statistics would come from different splits
+    filtered = _fit(ds, "bc_success", seed=3, config=tiny("bc_success", **raw))
+    # The same as BC on a dataset that holds only those episodes...
+    only_ok = dataclasses.replace(ds, train=ds.train.select_episodes(ok))
+    plain = _fit(only_ok, "bc", seed=3, config=tiny("bc", **raw))
+    obs = ds.train.observations[:5]
+    np.testing.assert_allclose(filtered.act(obs), plain.act(obs), rtol=1e-5, atol=1e-6)
+    # ...and not BC on all episodes.
+    everything = _fit(ds, "bc", seed=3, config=tiny("bc", **raw))
+    assert not np.allclose(filtered.act(obs), everything.act(obs))
+    with pytest.raises(laeo_algo.RunError, match="no episode"):
+        _fit(_with_success(ds, np.zeros_like(ds.train.success)), "bc_success")
 
 
 # --------------------------------------------------------------------------- TD3+BC mechanics

@@ -63,7 +63,8 @@ def test_every_experiment_has_seeds_and_the_cpu_and_paper_scales_use_large_datas
         for name, exp in EXPERIMENTS.items():
             cells = exp.cells(sc)
             assert cells, name
-            assert {c.method for c in cells} <= {"laeo", "oril", "purl", "bc", "gcrl"}
+            assert {c.method for c in cells} <= {"laeo", "oril", "purl", "bc", "gcrl", "bc_success"}
+            assert all(not c.variant or c.method == "laeo" for c in cells), name
             for c in cells:
                 if name != "dataset_size":  # the size study spans sizes on purpose
                     assert get_recipe(c.dataset).total_episodes >= 3_966, c
@@ -355,3 +356,49 @@ def test_verdicts_follow_the_rule_fixed_before_the_runs():
     assert verdict(_recs([0.6, 0.62], rising), low) == ("not resolved", "still moving: a")
     assert verdict(high, _recs([0.1])) == ("not resolved", "fewer than 2 seeds")
     assert verdict(high, []) == ("not resolved", "not run yet")
+
+
+def test_low_quality_study_plans_every_variant_and_shares_the_baselines_runs():
+    from laeo_algo.experiments.specs import STUDY_METHODS, VARIANTS, Cell
+
+    cpu = SCALES["cpu"]
+    cells = EXPERIMENTS["low_quality_data"].cells(cpu)
+    rows = {c.group for c in cells}
+    assert rows == {
+        "FetchPush (hard)",
+        "FetchReach (hard)",
+        "FetchPush",
+        "SawyerWindowOpen",
+        "SawyerDrawerClose",
+    }
+    for label in STUDY_METHODS:
+        mine = [c for c in cells if c.label == label]
+        assert {(c.group, c.seed) for c in mine} == {(r, s) for r in rows for s in (0, 1, 2)}
+    for c in cells:
+        if c.variant:
+            assert c.overrides == VARIANTS[c.variant][1]
+            assert c.overrides["critic_variant"] == "td_infonce"
+        # The LAEO runs of the FetchPush rows record the diagnostics, nothing else does.
+        assert c.diagnose == (c.method == "laeo" and c.group in ("FetchPush (hard)", "FetchPush"))
+
+    def key(exp, group, label):
+        return next(
+            c.fit_key(cpu)
+            for c in EXPERIMENTS[exp].cells(cpu)
+            if (c.group, c.label, c.seed) == (group, label, 0)
+        )
+
+    # ORIL and the undiagnosed paper LAEO are the data-quality / benchmark runs, trained once.
+    assert key("low_quality_data", "FetchPush (hard)", "oril") == key(
+        "data_quality", "FetchPush (hard)", "oril"
+    )
+    assert key("low_quality_data", "SawyerWindowOpen", "laeo") == key(
+        "benchmark", "SawyerWindowOpen", "laeo"
+    )
+    # A diagnosed run and each variant are runs of their own.
+    assert key("low_quality_data", "FetchPush", "laeo") != key("benchmark", "FetchPush", "laeo")
+    assert len({key("low_quality_data", "FetchPush", m) for m in STUDY_METHODS}) == len(
+        STUDY_METHODS
+    )
+    with pytest.raises(ValueError, match="not a variant"):
+        Cell("x", "g", "fetch_push_hard", "oril", 0, variant="laeo_td")

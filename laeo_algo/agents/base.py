@@ -17,8 +17,9 @@ hashable/static under ``jit`` and exposes pure functions over a :class:`TrainSta
 * ``score(params, obs, action, example) -> scores`` (optional): the critic used for ranking;
 * ``prepare(state, data) -> state`` (optional): store non-trained data in the state after init
   (e.g. GCRL's success examples for its test-time average);
-* ``needs_success`` (class flag): whether the device data must carry the ORACLE success flags
-  (only the ``td3bc_oracle`` upper bound sets it; every other agent trains without them).
+* ``needs_success`` (class flag): whether the agent reads the ORACLE success flags (the
+  ``td3bc_oracle`` upper bound and the ``bc_success`` reference set it; every other agent trains
+  without them); ``training_episodes(split)`` (optional): the episodes it trains on.
 
 :func:`run_steps` is the jitted program: ``update`` scanned over several steps per call. The
 generic loop in :mod:`laeo_algo.train` calls it, shows progress, evaluates, checkpoints and
@@ -206,6 +207,12 @@ class AgentBase:
         self, params: dict[str, Any], obs: jax.Array, action: jax.Array, example: jax.Array
     ) -> jax.Array:
         raise NotImplementedError(f"agent {self.name!r} has no critic score")
+
+    @classmethod
+    def training_episodes(cls, split: Any) -> np.ndarray | None:
+        """Which episodes of the train split the agent trains on (a boolean mask; ``None``:
+        all). Only an agent that ``needs_success`` may read the split's oracle flags here."""
+        return None
 
     def prepare(self, state: TrainState, data: DeviceData) -> TrainState:
         """Hook run once after ``init``/restore with the training data (default: no-op)."""
@@ -409,12 +416,20 @@ class Batch(flax.struct.PyTreeNode):
     future: jax.Array  # (B, ...) observation at t + k
     episode: jax.Array  # (B,) episode index (for tests/diagnostics)
     offset: jax.Array  # (B,) k
+    # (B, ...) observation at t + 1 (the TD critic's one-step positive); None unless asked for.
+    next_obs: jax.Array | None = None
 
 
 def sample_batch(
-    key: jax.Array, data: DeviceData, batch: int, discount: float, distinct: bool = True
+    key: jax.Array,
+    data: DeviceData,
+    batch: int,
+    discount: float,
+    distinct: bool = True,
+    with_next: bool = False,
 ) -> Batch:
-    """Draw a hindsight batch (jittable; ``batch``, ``discount``, ``distinct`` static)."""
+    """Draw a hindsight batch (jittable; ``batch``, ``discount``, ``distinct``, ``with_next``
+    static). ``with_next`` also gathers each row's next observation (``Batch.next_obs``)."""
     k_ep, k_t, k_f = jax.random.split(key, 3)
     ep = sample_episodes(k_ep, data.lengths, batch, distinct)
     length = data.lengths[ep]
@@ -427,6 +442,7 @@ def sample_batch(
         future=take_obs(data, obs_i + k),
         episode=ep,
         offset=k,
+        next_obs=take_obs(data, obs_i + 1) if with_next else None,
     )
 
 

@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from laeo_algo.agents.base import (
@@ -106,3 +107,23 @@ class BCAgent(AgentBase):
 
     def act(self, params: dict[str, Any], obs: jax.Array) -> jax.Array:
         return self.actor.apply(params["actor"], obs).mode()
+
+
+class BCSuccessAgent(BCAgent):
+    """BC on the succeeding episodes of the train split only ("filtered BC").
+
+    A reference, not an example-based method: which episodes succeed is read from the
+    dataset's ORACLE success flags (``needs_success``), which no example-based method sees.
+    It shows what a policy extracted from the data's good episodes reaches.
+    """
+
+    name: ClassVar[str] = "bc_success"
+    needs_success: ClassVar[bool] = True
+
+    @classmethod
+    def training_episodes(cls, split: Any) -> np.ndarray:
+        if split.success is None:
+            raise ValueError(
+                "bc_success trains on the succeeding episodes: the split needs success flags"
+            )
+        return split.episode_success()

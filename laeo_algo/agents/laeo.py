@@ -25,6 +25,7 @@ from laeo_algo.agents.base import (
     TrainState,
     make_presets,
     sample_batch,
+    soft_update,
 )
 from laeo_algo.networks import (
     NATURE_TORSO,
@@ -36,6 +37,7 @@ from laeo_algo.networks import (
 )
 
 ActorVariant = Literal["jensen", "logsumexp"]
+CriticVariant = Literal["mc_nce", "td_infonce"]
 
 
 # ----------------------------------------------------------------------------- config
@@ -55,6 +57,18 @@ class LAEOConfig(ConfigMixin):
     min_std: float = 0.1
     log_prob_clip: float = 0.999  # dataset actions are clipped to +-this before atanh
     actor_variant: ActorVariant = "jensen"
+    # "mc_nce": the paper's critic, binary NCE on Monte Carlo hindsight futures (Q of the
+    # behaviour policy). "td_infonce": temporal-difference InfoNCE (Zheng, Salakhutdinov and
+    # Eysenbach, ICLR 2024), the discounted occupancy of the current actor (beyond the paper;
+    # docs/algorithm.md "Critic variants").
+    critic_variant: CriticVariant = "mc_nce"
+    # td_infonce only: Polyak rate of the target critic that gives the TD weights; the weight
+    # of a penalty on each row's squared log-sum-exp (InfoNCE leaves a per-(s, a) constant of f
+    # free, which the example readout would otherwise see); and how many success examples join
+    # the future candidates of the TD term (0: the batch's hindsight futures only).
+    target_tau: float = 0.005
+    td_logsumexp_penalty: float = 0.01
+    td_example_goals: int = 0
     bc_coef: float = 0.5  # lambda: weight of -log pi(a_data|s); (1 - lambda) weighs -q
     # Optimiser (Adam for both networks).
     actor_lr: float = 3e-4
@@ -93,6 +107,14 @@ class LAEOConfig(ConfigMixin):
             raise ValueError(
                 f"actor_variant must be 'jensen' or 'logsumexp', got {self.actor_variant!r}"
             )
+        if self.critic_variant not in ("mc_nce", "td_infonce"):
+            raise ValueError(
+                f"critic_variant must be 'mc_nce' or 'td_infonce', got {self.critic_variant!r}"
+            )
+        if not 0.0 < self.target_tau <= 1.0:
+            raise ValueError(f"target_tau must be in (0, 1], got {self.target_tau}")
+        if self.td_logsumexp_penalty < 0 or self.td_example_goals < 0:
+            raise ValueError("td_logsumexp_penalty and td_example_goals must be >= 0")
         if not 0.0 <= self.bc_coef <= 1.0:
             raise ValueError(f"bc_coef must be in [0, 1], got {self.bc_coef}")
         if self.num_critics < 1 or self.steps_per_call < 1:
@@ -132,6 +154,49 @@ def critic_loss_from_logits(logits: jax.Array) -> jax.Array:
     return jnp.mean(optax.sigmoid_binary_cross_entropy(logits, labels))
 
 
+def one_step_logits(logits: jax.Array, positive: jax.Array) -> jax.Array:
+    """``logits`` ``(H, B, M)`` over candidate futures (``M >= B``) with entry ``[h, i, i]``
+    replaced by ``positive[h, i]`` = f_h(s_i, a_i, s'_i): row ``i``'s candidates are its own
+    next state and the other rows' candidates (TD InfoNCE's one-step term)."""
+    b = logits.shape[1]
+    eye = jnp.eye(b, logits.shape[2], dtype=bool)
+    return jnp.where(eye, positive[:, :, None], logits)
+
+
+def td_infonce_loss(
+    logits: jax.Array,
+    positive: jax.Array,
+    target_next_logits: jax.Array,
+    discount: float,
+    logsumexp_penalty: float = 0.0,
+) -> jax.Array:
+    """Temporal-difference InfoNCE (Zheng, Salakhutdinov and Eysenbach 2024), mean over heads.
+
+    ``logits[h, i, j] = f_h(s_i, a_i, g_j)`` over ``M`` candidate futures ``g`` drawn from one
+    distribution q; ``positive[h, i] = f_h(s_i, a_i, s'_i)``. The one-step term (weight 1 - g)
+    is the softmax cross-entropy of row ``i`` whose positive, its own next state, stands in
+    column ``i`` (:func:`one_step_logits`). The bootstrapped term (weight g) is the softmax
+    cross-entropy against ``w[i, j] = softmax_j target_next_logits[i, j]``, the target critic's
+    ``min_h f'(s'_i, a'_i, g_j)`` with ``a' ~ pi(.|s')``, held constant. Its fixed point is
+    ``exp f(s, a, g) = c(s, a) p^pi(g | s, a) / q(g)`` with the discounted occupancy
+    ``p^pi(g | s, a) = (1 - g) sum_k g^(k-1) P(s_{t+k} = g)`` of the policy that picks ``a'``.
+    ``logsumexp_penalty`` adds ``c * mean(logsumexp_j(logits)^2)``: InfoNCE leaves the per-row
+    constant ``c(s, a)`` free, and the example readout, which compares actions, would see it.
+    """
+    w = jax.lax.stop_gradient(jax.nn.softmax(target_next_logits, axis=-1))  # (B, M)
+    first = one_step_logits(logits, positive)
+    labels = jnp.eye(logits.shape[1], logits.shape[2], dtype=logits.dtype)
+    one_step = optax.softmax_cross_entropy(first, labels)  # (H, B)
+    bootstrap = optax.softmax_cross_entropy(logits, jnp.broadcast_to(w, logits.shape))
+    loss = jnp.mean((1.0 - discount) * one_step + discount * bootstrap)
+    if logsumexp_penalty:
+        lse = jnp.concatenate(
+            [jax.nn.logsumexp(first, axis=-1), jax.nn.logsumexp(logits, axis=-1)], axis=-1
+        )
+        loss = loss + logsumexp_penalty * jnp.mean(lse**2)
+    return loss
+
+
 def q_values(
     critic: ContrastiveCritic,
     params: Any,
@@ -153,6 +218,19 @@ def q_values(
     else:
         q = jax.nn.logsumexp(jnp.einsum("hbr,hnr->hbn", sa, g), axis=-1)
     return jnp.min(q, axis=0)
+
+
+def _logit_metrics(loss: jax.Array, logits: jax.Array) -> dict[str, jax.Array]:
+    """The critic's loss, mean positive/negative logits and in-batch accuracy (B x B logits
+    whose positives are on the diagonal)."""
+    diag = jnp.diagonal(logits, axis1=-2, axis2=-1)
+    b = logits.shape[-1]
+    return {
+        "critic_loss": loss,
+        "logits_pos": jnp.mean(diag),
+        "logits_neg": (jnp.sum(logits) - jnp.sum(diag)) / (logits.shape[0] * b * (b - 1)),
+        "critic_acc": jnp.mean(jnp.argmax(logits, axis=-1) == jnp.arange(b)),
+    }
 
 
 def regularised_actor_loss(
@@ -210,6 +288,9 @@ class LAEOAgent(AgentBase):
             "critic": self.critic.init(k_c, obs, act, obs),
             "actor": self.actor.init(k_a, obs),
         }
+        if self.config.critic_variant == "td_infonce":
+            # The TD weights come from a slow copy (no optimiser entry).
+            params["target_critic"] = jax.tree_util.tree_map(jnp.copy, params["critic"])
         opt_state = {
             "critic": self.critic_opt.init(params["critic"]),
             "actor": self.actor_opt.init(params["actor"]),
@@ -231,15 +312,55 @@ class LAEOAgent(AgentBase):
         h_fut = self.encode(critic_params, batch.future)
         logits = nce_logits(self.critic, critic_params, h_obs, batch.actions, h_fut)
         loss = critic_loss_from_logits(logits)
-        diag = jnp.diagonal(logits, axis1=-2, axis2=-1)
-        b = logits.shape[-1]
-        metrics = {
-            "critic_loss": loss,
-            "logits_pos": jnp.mean(diag),
-            "logits_neg": (jnp.sum(logits) - jnp.sum(diag)) / (logits.shape[0] * b * (b - 1)),
-            "critic_acc": jnp.mean(jnp.argmax(logits, axis=-1) == jnp.arange(b)),
-        }
-        return loss, metrics, h_obs
+        return loss, _logit_metrics(loss, logits), h_obs
+
+    def td_critic_loss(
+        self,
+        critic_params: Any,
+        target_params: Any,
+        actor_params: Any,
+        batch: Batch,
+        examples: jax.Array,
+        key: jax.Array,
+    ) -> tuple[jax.Array, dict[str, jax.Array], jax.Array]:
+        """TD InfoNCE loss (:func:`td_infonce_loss`), metrics and the encoded observations.
+
+        Candidates of the bootstrapped term: the batch's hindsight futures, plus
+        ``td_example_goals`` success examples drawn per step. ``a' ~ pi(.|s')`` comes from the
+        current actor, held constant.
+        """
+        cfg = self.config
+        k_pi, k_ex = jax.random.split(key)
+        goals = batch.future
+        if cfg.td_example_goals:
+            idx = jax.random.randint(k_ex, (cfg.td_example_goals,), 0, examples.shape[0])
+            goals = jnp.concatenate([goals, examples[idx]], axis=0)
+        h_obs = self.encode(critic_params, batch.obs)
+        sa = self.critic.apply(critic_params, h_obs, batch.actions, method=ContrastiveCritic.phi)
+        g_next = self.critic.apply(
+            critic_params, self.encode(critic_params, batch.next_obs), method=ContrastiveCritic.psi
+        )
+        g = self.critic.apply(
+            critic_params, self.encode(critic_params, goals), method=ContrastiveCritic.psi
+        )
+        logits = jnp.einsum("hir,hjr->hij", sa, g)  # (H, B, M)
+        positive = jnp.sum(sa * g_next, axis=-1)  # (H, B)
+        target_params = jax.lax.stop_gradient(target_params)
+        next_actions = self.actor.apply(jax.lax.stop_gradient(actor_params), batch.next_obs).sample(
+            k_pi
+        )
+        target_logits = nce_logits(
+            self.critic,
+            target_params,
+            self.encode(target_params, batch.next_obs),
+            next_actions,
+            self.encode(target_params, goals),
+        )
+        loss = td_infonce_loss(
+            logits, positive, jnp.min(target_logits, axis=0), cfg.discount, cfg.td_logsumexp_penalty
+        )
+        b = positive.shape[1]
+        return loss, _logit_metrics(loss, one_step_logits(logits, positive)[:, :, :b]), h_obs
 
     def actor_loss(
         self,
@@ -281,13 +402,26 @@ class LAEOAgent(AgentBase):
         cfg = self.config
         key = jax.random.fold_in(state.rng, state.step)
         k_batch, k_actor = jax.random.split(key)
-        batch = sample_batch(k_batch, data, self.batch_size, cfg.discount, cfg.distinct_episodes)
+        td = cfg.critic_variant == "td_infonce"
+        batch = sample_batch(
+            k_batch, data, self.batch_size, cfg.discount, cfg.distinct_episodes, with_next=td
+        )
 
         def total_loss(params: dict[str, Any]) -> tuple[jax.Array, dict[str, jax.Array]]:
             # One backward pass for both networks: the actor term sees the critic only through
-            # stop_gradient, so d/d(critic) is exactly the NCE gradient and d/d(actor) the
-            # actor gradient, and the encoded batch is computed once.
-            c_loss, c_metrics, h_obs = self.critic_loss(params["critic"], batch)
+            # stop_gradient, so d/d(critic) is exactly the critic loss's gradient and d/d(actor)
+            # the actor gradient, and the encoded batch is computed once.
+            if td:
+                c_loss, c_metrics, h_obs = self.td_critic_loss(
+                    params["critic"],
+                    params["target_critic"],
+                    params["actor"],
+                    batch,
+                    data.examples,
+                    jax.random.fold_in(k_actor, 1),
+                )
+            else:
+                c_loss, c_metrics, h_obs = self.critic_loss(params["critic"], batch)
             a_loss, a_metrics = self.actor_loss(
                 params["actor"], params["critic"], batch, data.examples, k_actor, h_obs
             )
@@ -304,6 +438,10 @@ class LAEOAgent(AgentBase):
             "critic": optax.apply_updates(state.params["critic"], c_upd),
             "actor": optax.apply_updates(state.params["actor"], a_upd),
         }
+        if td:
+            params["target_critic"] = soft_update(
+                state.params["target_critic"], params["critic"], cfg.target_tau
+            )
         new_state = state.replace(
             step=state.step + 1, params=params, opt_state={"critic": c_opt, "actor": a_opt}
         )

@@ -25,6 +25,9 @@ METHOD_NAMES = {
     "bc": "BC",
     "gcrl": "GCRL",
     "td3bc_oracle": "TD3+BC (oracle reward)",
+    "bc_success": "BC on the succeeding episodes (oracle flags)",
+    "laeo_td": "LAEO, TD InfoNCE critic (beyond the paper)",
+    "laeo_td_examples": "LAEO, TD InfoNCE critic with example goals (beyond the paper)",
     "cem": "CEM over the LAEO critic",
     "random": "random actions",
 }
@@ -187,7 +190,7 @@ def _planned_cells(payload: dict[str, Any]) -> set[tuple[str, str]] | None:
     scale = SCALES.get(payload["scale"]["name"])
     if scale is None:
         return None
-    return {(cell.group, cell.method) for cell in EXPERIMENTS[payload["experiment"]].cells(scale)}
+    return {(cell.group, cell.label) for cell in EXPERIMENTS[payload["experiment"]].cells(scale)}
 
 
 def _side(c: Comparison, side: str) -> str:

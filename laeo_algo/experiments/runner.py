@@ -105,7 +105,11 @@ def run_fit(
     # The cell's example count (None: the whole pool) overrides the preset's default.
     dtype = {"compute_dtype": scale.compute_dtype} if scale.compute_dtype else {}
     cfg = get_config(
-        scale.preset, method=cell.method, num_success_examples=cell.num_success_examples, **dtype
+        scale.preset,
+        method=cell.method,
+        num_success_examples=cell.num_success_examples,
+        **dtype,
+        **cell.overrides,
     )
     steps = cell.steps(scale)
     # The learning curve: the trained policy on the dataset's own env at evenly spaced steps,
@@ -117,6 +121,13 @@ def run_fit(
             f"scale {scale.name!r}: {steps} steps in {scale.curve_points} curve points of "
             f"whole jitted calls ({cfg.steps_per_call} steps) is impossible; change the steps"
         )
+    on_eval = None
+    if cell.diagnose:
+        from laeo_algo.diagnostics import critic_diagnostics
+
+        def on_eval(now: Any) -> dict[str, Any]:
+            return {"diagnostics": critic_diagnostics(now, dataset, rng=cell.seed)}
+
     started = time.perf_counter()
     agent = fit(
         dataset,
@@ -127,6 +138,7 @@ def run_fit(
         eval_every=every,
         eval_episodes=scale.eval_episodes,
         eval_seed=scale.eval_seed,
+        on_eval=on_eval,
         progress=False,
     )
     train_seconds = time.perf_counter() - started  # includes the curve's evaluations
@@ -162,7 +174,8 @@ def run_fit(
                 # Which build of the dataset: a rebuild by other code gives another hash.
                 "dataset_sha256": dataset.metadata.get("content_sha256"),
                 "trained_method": cell.method,
-                "method": cell.method if kind.is_trained_agent else target.policy,
+                "method": cell.label if kind.is_trained_agent else target.policy,
+                **({"variant": cell.variant} if cell.variant else {}),
                 "seed": cell.seed,
                 "num_success_examples": cell.num_success_examples,
                 "eval": target.label,
@@ -206,6 +219,7 @@ def learning_curve(log: Any) -> list[dict[str, Any]]:
                     for k in ("critic_acc", "critic_loss", "actor_loss")
                     if k in near
                 },
+                **({"diagnostics": ev["diagnostics"]} if "diagnostics" in ev else {}),
             }
         )
     return points
@@ -382,7 +396,7 @@ def run_experiments(
         if progress:
             rates = ", ".join(f"{r['eval']}:{r['method']}={r['success_rate']:.0%}" for r in records)
             print(
-                f"[{i}/{total}] {cell.dataset} {cell.method} seed {cell.seed} "
+                f"[{i}/{total}] {cell.dataset} {cell.label} seed {cell.seed} "
                 f"n={cell.num_success_examples or 'all'}: {rates} "
                 f"(train {records[0]['train_seconds']:.0f} s; {time.perf_counter() - started:.0f} s elapsed)",
                 flush=True,
@@ -502,7 +516,7 @@ def plan(
                 rate = (PLAN_WORKER_STEPS_PER_S if side_by_side > 1 else PLAN_TRAIN_STEPS_PER_S)[
                     key
                 ]
-                cost = PLAN_METHOD_COST.get(cell.method, 1.0)
+                cost = PLAN_METHOD_COST.get(cell.label, PLAN_METHOD_COST.get(cell.method, 1.0))
                 seconds += cost * cell.steps(sc) / rate / side_by_side
                 if sc.curve_points > 1:  # the curve's evaluations along the run
                     per = PLAN_EVAL_S_PER_EPISODE[(False, image)]

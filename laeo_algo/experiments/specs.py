@@ -130,7 +130,7 @@ SCALES: dict[str, Scale] = {
         image_seeds=(0, 1, 2),
         image_methods=("laeo", "oril"),
         # 3 seeds (a comparison, not a headline claim) keep the total near the 8-hour budget.
-        experiment_seeds={"data_quality": (0, 1, 2)},
+        experiment_seeds={"data_quality": (0, 1, 2), "low_quality_data": (0, 1, 2)},
         # bf16 in, f32 accumulate: 1.4x the f32 steps/s of a small run pinned to one core.
         compute_dtype="bfloat16",
         description=(
@@ -208,6 +208,17 @@ class EvalTarget:
         policy_kind(self.policy)  # fail when the spec is written, not when the cell runs
 
 
+#: Named variants of a method beyond the paper, for studies: label -> (method, config
+#: overrides). docs/algorithm.md ("Critic variants") says what each one is.
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    # Temporal-difference InfoNCE critic: Q of the current actor, not of the behaviour.
+    "laeo_td": ("laeo", {"critic_variant": "td_infonce"}),
+    # The same with 64 success examples among the candidate futures of the TD term, so that
+    # the bootstrapped occupancy is learned at the states the readout asks about.
+    "laeo_td_examples": ("laeo", {"critic_variant": "td_infonce", "td_example_goals": 64}),
+}
+
+
 @dataclass(frozen=True)
 class Cell:
     """One training run and its evaluations; ``group`` is the table row it belongs to."""
@@ -219,11 +230,30 @@ class Cell:
     seed: int
     num_success_examples: int | None = None
     evals: tuple[EvalTarget, ...] = (EvalTarget("default"),)
+    # A key of VARIANTS: the method's config with that variant's overrides ("": the preset).
+    variant: str = ""
+    # Record the critic diagnostics (laeo_algo.diagnostics) at every point of the curve.
+    diagnose: bool = False
+
+    def __post_init__(self) -> None:
+        if self.variant and VARIANTS.get(self.variant, ("",))[0] != self.method:
+            raise ValueError(f"{self.variant!r} is not a variant of method {self.method!r}")
+
+    @property
+    def label(self) -> str:
+        """The table column of this cell: the variant's name, else the method's."""
+        return self.variant or self.method
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """Config fields that the variant changes (none without a variant)."""
+        return dict(VARIANTS[self.variant][1]) if self.variant else {}
 
     def fit_key(self, scale: Scale) -> str:
         """Identifies the training run: cells with the same key are trained once."""
         n = "all" if self.num_success_examples is None else self.num_success_examples
-        return f"{self.dataset}|{self.method}|{scale.preset}|{self.steps(scale)}|s{self.seed}|n{n}"
+        key = f"{self.dataset}|{self.label}|{scale.preset}|{self.steps(scale)}|s{self.seed}|n{n}"
+        return key + ("|diag" if self.diagnose else "")
 
     def steps(self, scale: Scale) -> int:
         """Gradient steps of this run (critics that CEM plans over may train longer)."""
@@ -439,6 +469,47 @@ def _multitask_cells(scale: Scale) -> list[Cell]:
     ]
 
 
+#: The low-quality-data study (beyond the paper): every LAEO variant on the hard sets and on
+#: the medium sets where the paper's LAEO does well, beside ORIL and BC on the succeeding
+#: episodes (a reference that reads the oracle flags).
+STUDY_TASKS = [
+    ("FetchPush (hard)", "fetch_push_hard", None),
+    ("FetchReach (hard)", "fetch_reach_hard", None),
+    ("FetchPush", "fetch_push_medium", None),
+    ("SawyerWindowOpen", "sawyer_window_open_medium", None),
+    ("SawyerDrawerClose", "sawyer_drawer_close_medium", None),
+]
+STUDY_VARIANTS = ("laeo_td", "laeo_td_examples")
+STUDY_METHODS = ("laeo", *STUDY_VARIANTS, "oril", "bc_success")
+#: Rows whose LAEO runs record the critic diagnostics along the curve (a hard set and its
+#: medium set: the mechanism is read from the difference).
+STUDY_DIAGNOSED_ROWS = ("FetchPush (hard)", "FetchPush")
+STUDY_HARD_ROWS = ("FetchPush (hard)", "FetchReach (hard)")
+
+
+def _study_cells(scale: Scale) -> list[Cell]:
+    cells = []
+    for cell in _grid("low_quality_data", STUDY_TASKS, ("laeo", "oril", "bc_success"), scale):
+        diagnose = cell.method == "laeo" and cell.group in STUDY_DIAGNOSED_ROWS
+        if cell.method != "laeo":
+            cells.append(cell)
+            continue
+        cells.append(dataclasses.replace(cell, diagnose=diagnose))
+        cells.extend(
+            dataclasses.replace(cell, variant=v, diagnose=diagnose) for v in STUDY_VARIANTS
+        )
+    return cells
+
+
+def _study_comparisons(rows: list[str]) -> list[Comparison]:
+    """Each variant against the paper's LAEO on every row, and against ORIL on the hard rows."""
+    out = [Comparison(r, v, r, "laeo") for r in rows for v in STUDY_VARIANTS]
+    out += [
+        Comparison(r, v, r, "oril") for r in rows if r in STUDY_HARD_ROWS for v in STUDY_VARIANTS
+    ]
+    return out
+
+
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
     for e in [
@@ -526,6 +597,17 @@ EXPERIMENTS: dict[str, Experiment] = {
             ("cem", "random"),
             _multitask_cells,
             comparisons=lambda rows: _versus(rows, [("cem", "random")]),
+        ),
+        Experiment(
+            "low_quality_data",
+            8,
+            "Beyond the paper: LAEO's critic variants on low-quality data",
+            "Rule for the default of fit and the presets, fixed before the runs: the variant "
+            "best on the hard rows that is never below the paper's LAEO by more than 2 s.e. of "
+            "the difference on a medium row; if none qualifies, the paper's LAEO stays.",
+            STUDY_METHODS,
+            _study_cells,
+            comparisons=_study_comparisons,
         ),
     ]
 }
