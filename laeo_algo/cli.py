@@ -199,11 +199,11 @@ def _eval(args: argparse.Namespace) -> None:
     if args.video is not None:
         from laeo_algo.video import check_video_path
 
+        _check_writable_file(Path(args.video), "--video")
         try:
             video = check_video_path(args.video)
         except ValueError as err:
             raise UsageError(str(err)) from None
-        _check_writable_file(video, "--video")
     agent = load_agent(args.checkpoint)
     env_id = args.env or agent.meta.get("env_id")
     if env_id is None:

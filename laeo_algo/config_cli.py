@@ -13,21 +13,16 @@ from __future__ import annotations
 
 import ast
 import dataclasses
-import difflib
 import types
 import typing
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+from laeo_data.paths import did_you_mean
 
 
 class ConfigArgumentError(ValueError):
     """A ``--set`` item that does not fit the config (unknown field, bad value)."""
-
-
-def did_you_mean(word: str, choices: Iterable[str]) -> str:
-    """``" (did you mean 'x'?)"`` for the closest of ``choices``, or ``""`` if none is close."""
-    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def field_types(config_class: type[Any]) -> dict[str, Any]:

@@ -149,5 +149,6 @@ def report(result: QuickstartResult) -> str:
             f"  {method.upper():4s} success rate: {s.mean:.1%} ± {s.stderr:.1%} "
             f"(mean ± s.e. over {n} seed{'s' if n != 1 else ''}; per seed {per_seed})"
         )
-    lines.append(f"  total time {result.seconds / 60:.1f} min with {result.jobs} processes")
+    plural = "process" if result.jobs == 1 else "processes"
+    lines.append(f"  total time {result.seconds / 60:.1f} min with {result.jobs} {plural}")
     return "\n".join(lines)

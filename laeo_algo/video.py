@@ -1,11 +1,11 @@
-"""Pictures of behaviour: evaluation videos (``laeo eval --video``) and the frame marking they
-share with dataset filmstrips (``laeo-data show --filmstrip``).
+"""Evaluation videos (``laeo eval --video``), framed like dataset filmstrips
+(``laeo-data show --filmstrip``).
 
 A video holds the first ``video_episodes`` evaluation episodes, frame by frame from the env's
 own camera (``render_mode="rgb_array"``), each frame with a coloured border (green: the episode
-succeeded, red: it did not) and a caption line (episode, reset seed, step, the outcome). The
-episodes are those :func:`laeo_algo.evaluate` runs (pre-solved resets are skipped there and so
-here). ``.mp4`` needs ``imageio-ffmpeg`` and ``.gif`` Pillow (``pip install 'laeo[video]'``).
+succeeded, red: it did not; :func:`laeo_data.pictures.mark`) and a caption line (episode,
+reset seed, step, the outcome). The episodes are those :func:`laeo_algo.evaluate` runs
+(pre-solved resets are skipped there and so here). ``.mp4`` needs ``imageio-ffmpeg`` and ``.gif`` Pillow (``pip install 'laeo[video]'``).
 """
 
 from __future__ import annotations
@@ -18,50 +18,10 @@ import gymnasium as gym
 import numpy as np
 
 from laeo_algo.errors import RunError
+from laeo_data.pictures import mark, to_rgb, write_frames
 
-#: Border colours (RGB) of a successful and a failed episode.
-SUCCESS_RGB = (40, 200, 60)
-FAILURE_RGB = (220, 40, 40)
-#: Border width and caption height in pixels (after upscaling).
-BORDER = 6
-CAPTION = 16
 #: Video formats by suffix.
 VIDEO_SUFFIXES = (".mp4", ".gif")
-
-
-def upscale(frame: np.ndarray, min_size: int) -> np.ndarray:
-    """Nearest-neighbour upscale by a whole factor until the frame is at least ``min_size``."""
-    k = max(1, -(-min_size // max(frame.shape[0], frame.shape[1])))
-    return np.repeat(np.repeat(frame, k, axis=0), k, axis=1) if k > 1 else frame
-
-
-def to_rgb(frame: np.ndarray) -> np.ndarray:
-    """An HxWx3 uint8 copy of a grey, RGB or RGBA frame."""
-    f = np.asarray(frame)
-    if f.ndim == 2:
-        f = f[..., None]
-    if f.shape[-1] == 1:
-        f = np.repeat(f, 3, axis=-1)
-    return np.ascontiguousarray(f[..., :3]).astype(np.uint8)
-
-
-def mark(frame: np.ndarray, success: bool | None, caption: str, min_size: int = 0) -> np.ndarray:
-    """``frame`` upscaled to ``min_size``, framed in green (success), red (failure) or grey
-    (``None``), with ``caption`` in a strip below it."""
-    img = upscale(to_rgb(frame), min_size)
-    h, w = img.shape[:2]
-    colour = (128, 128, 128) if success is None else (SUCCESS_RGB if success else FAILURE_RGB)
-    out = np.zeros((h + 2 * BORDER + CAPTION, w + 2 * BORDER, 3), np.uint8)
-    out[:] = colour
-    out[BORDER : BORDER + h, BORDER : BORDER + w] = img
-    out[-CAPTION:] = 0
-    if caption:
-        from PIL import Image, ImageDraw
-
-        pic = Image.fromarray(out)
-        ImageDraw.Draw(pic).text((BORDER, h + 2 * BORDER + 2), caption, fill=(255, 255, 255))
-        out = np.asarray(pic)
-    return out
 
 
 def check_video_path(path: str | os.PathLike[str], flag: str = "--video") -> Path:
@@ -73,28 +33,6 @@ def check_video_path(path: str | os.PathLike[str], flag: str = "--video") -> Pat
             "in .mp4 or .gif"
         )
     return p
-
-
-def write_frames(path: Path, frames: list[np.ndarray], fps: int) -> Path:
-    """Write frames as an ``.mp4`` or ``.gif`` (every frame kept)."""
-    import imageio.v3 as iio
-
-    if path.suffix.lower() == ".gif":
-        iio.imwrite(path, np.stack(frames), extension=".gif", duration=1000 / fps, loop=0)
-    else:
-        try:
-            import imageio_ffmpeg  # noqa: F401
-        except ImportError:
-            raise RunError(
-                f"{path}: writing .mp4 needs imageio-ffmpeg; pip install 'laeo[video]', or "
-                "write a .gif"
-            ) from None
-        import imageio
-
-        with imageio.get_writer(path, fps=fps, macro_block_size=1) as writer:
-            for f in frames:
-                writer.append_data(f)
-    return path
 
 
 class _Recorder(gym.Wrapper):
@@ -187,7 +125,10 @@ def record_evaluation(
             frames.append(mark(frame, success, caption, min_size))
         shown.append({"seed": ep["seed"], "frames": len(ep["frames"]), "success": success})
     rate = env.metadata.get("render_fps") or 25
-    out = write_frames(Path(path), frames, int(fps or rate))
+    try:
+        out = write_frames(Path(path), frames, int(fps or rate))
+    except RuntimeError as err:  # no mp4 writer
+        raise RunError(str(err)) from None
     info = {
         "path": str(out),
         "frames": len(frames),
@@ -197,12 +138,4 @@ def record_evaluation(
     return result, info
 
 
-__all__ = [
-    "FAILURE_RGB",
-    "SUCCESS_RGB",
-    "check_video_path",
-    "make_render_env",
-    "mark",
-    "record_evaluation",
-    "write_frames",
-]
+__all__ = ["check_video_path", "make_render_env", "record_evaluation"]

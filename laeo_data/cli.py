@@ -1,4 +1,4 @@
-"""``laeo-data``: list, build, inspect and verify named datasets; convert to and from Minari.
+"""``laeo-data``: list, build, inspect, show and verify named datasets; convert to and from Minari.
 
 Errors are one line on stderr (what is wrong, the file or argument, the fix): exit status 1 for
 runtime errors (a bad file, a failed build), 2 for usage errors (bad arguments, unknown names).
@@ -27,21 +27,54 @@ def _recipe_episodes(recipes: Any, recipe: Any) -> int | None:
     return None
 
 
+def _size(n_bytes: int) -> str:
+    """A file size in B, kB, MB or GB (powers of 1000)."""
+    value = float(n_bytes)
+    for unit in ("B", "kB", "MB", "GB"):
+        if value < 1000 or unit == "GB":
+            return f"{value:.0f} {unit}" if unit == "B" else f"{value:.1f} {unit}"
+        value /= 1000
+    return f"{value:.1f} GB"
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     from laeo_data import recipes
 
     root = recipes.data_root()
     print(f"data root: {root}  (set LAEO_DATA_DIR to change it)")
+    rows = []
     for name in recipes.known_names():
         recipe = recipes.get_recipe(name)
-        built = (root / recipe.file_name).exists()
+        path = root / recipe.file_name
         band = recipe.success_band
-        band_text = f"{band[0]:.0%}-{band[1]:.0%}" if band else "-"
         episodes = _recipe_episodes(recipes, recipe)
-        print(
-            f"  {'built' if built else '     '}  {name:<36} v{recipe.version}  "
-            f"{recipe.env_id:<32} {episodes or '?':>6} ep  band {band_text}"
+        rows.append(
+            (
+                _size(path.stat().st_size) if path.exists() else "-",
+                name,
+                f"v{recipe.version}",
+                recipe.env_id,
+                f"{episodes or '?'} ep",
+                f"{band[0]:.0%}-{band[1]:.0%}" if band else "-",
+            )
         )
+    header = ("built", "name", "ver", "env", "episodes", "band")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    right = {0, 4}  # sizes and counts line up on the right
+
+    def line(cells: Sequence[str]) -> str:
+        return "  ".join(
+            c.rjust(w) if i in right else c.ljust(w)
+            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        ).rstrip()
+
+    print(line(header))
+    for row in rows:
+        print(line(row))
+    print(
+        "built: the file's size ('-': not built yet; `laeo-data build NAME` builds it).\n"
+        "band: the episode success rate a build must land in (outside it warns; '-': none)."
+    )
     return 0
 
 
@@ -51,9 +84,11 @@ def _cmd_build(args: argparse.Namespace) -> int:
     known = set(recipes.known_names())
     unknown = [name for name in args.names if name not in known]
     if unknown:  # before building any of them
+        from laeo_data.paths import did_you_mean
+
         raise UsageError(
-            f"no dataset recipe named {', '.join(map(repr, unknown))}; known: "
-            f"{', '.join(sorted(known))} (see `laeo-data list`)"
+            f"no dataset recipe named {', '.join(map(repr, unknown))}"
+            f"{did_you_mean(unknown[0], known)}; `laeo-data list` shows the {len(known)} names"
         )
     for name in args.names:
         path = recipes.build(
@@ -70,14 +105,51 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from laeo_data import hub
+    from laeo_data import hub, paths, recipes
 
+    recipe = None
+    if not paths.looks_like_path(args.name):
+        try:
+            recipe = recipes.get_recipe(args.name)
+        except KeyError:
+            recipe = None  # a dataset without a recipe: only the file can tell
+    if recipe is not None and not (recipes.data_root() / recipe.file_name).exists():
+        _print_recipe(recipes, recipe)  # not built yet: what the recipe says
+        _print_reference_scores(args.name)
+        if args.json:
+            print(json.dumps(recipe.raw, indent=2, sort_keys=True))
+        return 0
     dataset = hub.load(args.name, build=False)
     print(dataset.summary() if hasattr(dataset, "summary") else dataset)
     _print_reference_scores(args.name)
     if args.json:
         print(json.dumps(dataset.metadata, indent=2, sort_keys=True))
     return 0
+
+
+def _print_recipe(recipes: Any, recipe: Any) -> None:
+    """What ``info`` says of a dataset that is not built yet: its recipe."""
+    band = recipe.success_band
+    episodes = _recipe_episodes(recipes, recipe)
+    print(
+        f"dataset {recipe.name} v{recipe.version}  env {recipe.env_id} "
+        f"{recipe.env_kwargs or ''}".rstrip()
+    )
+    print(
+        f"  not built yet (in {recipes.data_root()}); `laeo-data build {recipe.name}` builds it, "
+        "or laeo_data.load() on first use"
+    )
+    if recipe.description:
+        print(f"  recipe  {' '.join(recipe.description.split())}")
+    print(
+        f"  {recipe.kind} recipe, {episodes or '?'} episodes, seed {recipe.seed}"
+        + (f", success band {band[0]:.0%}-{band[1]:.0%}" if band else "")
+        + (
+            f", measured success {recipe.measured_success_rate:.1%}"
+            if recipe.measured_success_rate is not None
+            else ""
+        )
+    )
 
 
 def _print_reference_scores(name: str) -> None:
@@ -106,8 +178,21 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from laeo_data import hub
 
     for name in args.names:
-        report = hub.verify(name)
-        print(f"{name}: OK {report if report is not None else ''}")
+        report = hub.verify(name) or {}
+        print(f"{name}: OK")
+        if report.get("path"):
+            print(f"  file     {report['path']}")
+        if report.get("content_sha256"):
+            print(f"  content  sha256 {report['content_sha256']} (matches the recorded one)")
+        for split in ("train", "val"):
+            rows = report.get(split)
+            if isinstance(rows, dict):
+                print(
+                    f"  {split:<8} {rows.get('episode', '?')} episodes, {rows.get('act', '?')} "
+                    f"transitions, {rows.get('obs', '?')} observations"
+                )
+        if "success_examples" in report:
+            print(f"  success examples  {report['success_examples']}")
     return 0
 
 
@@ -119,8 +204,16 @@ def _cmd_export_minari(args: argparse.Namespace) -> int:
         minari_io.check_dataset_id(args.dataset_id)
     dataset = hub.load(args.name, build=False)
     dataset_id = args.dataset_id or minari_io.minari_dataset_id(dataset.name or args.name)
-    minari_io.export_minari(dataset, dataset_id)
-    print(f"exported {args.name} as Minari dataset {dataset_id}")
+    env, why = (None, "--no-env-spec") if args.no_env_spec else minari_io.default_env_spec(dataset)
+    out = minari_io.export_minari(dataset, dataset_id, env=env)
+    where = Path(out.storage.data_path).parent
+    spec = (
+        f"env spec {why} recorded: minari.load_dataset({dataset_id!r}).recover_environment() "
+        "rebuilds it"
+        if env is not None
+        else f"no env spec recorded: {why}"
+    )
+    print(f"exported {args.name} as Minari dataset {dataset_id} to {where} ({spec})")
     return 0
 
 
@@ -140,6 +233,53 @@ def _cmd_import_minari(args: argparse.Namespace) -> int:
         f"imported {args.dataset_id}: {dataset.train.num_episodes} train episodes -> {args.output}"
     )
     return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from laeo_data import hub
+
+    out = Path(args.filmstrip).expanduser() if args.filmstrip else None
+    if out is not None:
+        if out.suffix.lower() != ".png":
+            raise UsageError(f"--filmstrip {out}: a filmstrip is a PNG; end the file name in .png")
+        _check_output_file(out, "--filmstrip")
+    dataset = hub.load(args.name, build=False)
+    split = getattr(dataset, args.split)
+    if not 0 <= args.episode < split.num_episodes:
+        raise UsageError(
+            f"--episode {args.episode}: the {args.split} split of {dataset.name or args.name} "
+            f"has episodes 0..{split.num_episodes - 1}; pass one of those"
+        )
+    ep = split.episode(args.episode)
+    success = ep["success"]
+    first = next((t for t, ok in enumerate(success) if ok), None)
+    seed = ep.get("reset_seed")
+    print(
+        f"{dataset.name or args.name} {args.split} episode {args.episode}: "
+        f"{len(ep['actions'])} steps, "
+        + (f"first success at step {first}" if first is not None else "no success")
+        + (f", reset seed {int(seed)}" if seed is not None else "")
+    )
+    if out is not None:
+        from laeo_data.pictures import filmstrip
+
+        drawn = filmstrip(dataset, args.episode, out, split=args.split, frames=args.frames)
+        w, h = drawn["size"]
+        print(
+            f"wrote {out} ({len(drawn['steps'])} frames at steps "
+            f"{', '.join(map(str, drawn['steps']))}; {w}x{h} px; green border: a success "
+            "state, red: an episode without success, grey: before the first success)"
+        )
+    return 0
+
+
+def _check_output_file(out: Path, flag: str) -> None:
+    """Usage error now, before any work, when ``out`` cannot be written."""
+    if out.is_dir():
+        raise UsageError(f"{flag} {out} is a directory; give the path of the file to write")
+    parent = next((p for p in (out.parent, *out.parents) if p.exists()), Path("."))
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {out}: {parent} is not a writable directory; pass another path")
 
 
 def _cmd_fingerprint(args: argparse.Namespace) -> int:
@@ -183,7 +323,9 @@ def _record_fingerprint(recipes: Any, recipe: Any, check: Any) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="laeo-data", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+        prog="laeo-data",
+        description=(__doc__ or "").replace("``", ""),
+        formatter_class=argparse.RawTextHelpFormatter,
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     # --debug is accepted after the subcommand too (SUPPRESS: absent there keeps the top value)
@@ -196,7 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
     def add(name: str, **kwargs: Any) -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
-    add("list", help="list known datasets and whether they are built").set_defaults(func=_cmd_list)
+    add("list", help="list known datasets, whether they are built and their sizes").set_defaults(
+        func=_cmd_list
+    )
 
     build = add("build", help="build named datasets from their recipes")
     build.add_argument("names", nargs="+")
@@ -228,12 +372,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     build.set_defaults(func=_cmd_build)
 
-    info = add("info", help="summary of a built dataset")
+    info = add("info", help="summary of a dataset (its recipe before it is built) and its scores")
     info.add_argument("name")
     info.add_argument("--json", action="store_true", help="also print the full metadata")
     info.set_defaults(func=_cmd_info)
 
-    verify = add("verify", help="check structure and content checksum")
+    verify = add("verify", help="check a built dataset's structure and content checksum")
     verify.add_argument("names", nargs="+")
     verify.set_defaults(func=_cmd_verify)
 
@@ -245,12 +389,35 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="Minari id (default laeo/NAME-v0, '.' in NAME written as 'p')",
     )
+    export.add_argument(
+        "--no-env-spec",
+        action="store_true",
+        help="record no env spec (default: the dataset's env, so recover_environment() works)",
+    )
     export.set_defaults(func=_cmd_export_minari)
 
     imp = add("import-minari", help="convert a local Minari dataset to this format")
     imp.add_argument("dataset_id")
     imp.add_argument("output", help="path of the .h5 file to write")
     imp.set_defaults(func=_cmd_import_minari)
+
+    show = add(
+        "show",
+        help="describe one episode of a dataset; --filmstrip draws it as a strip of frames",
+    )
+    show.add_argument("name")
+    show.add_argument("--episode", type=int_at_least(0), default=0, help="episode index (0)")
+    show.add_argument("--split", choices=["train", "val"], default="train")
+    show.add_argument(
+        "--filmstrip",
+        default=None,
+        metavar="OUT.png",
+        help="draw the episode to this PNG (state sets: rendered from the stored qpos/qvel)",
+    )
+    show.add_argument(
+        "--frames", type=int_at_least(1), default=8, help="frames in the strip (default 8)"
+    )
+    show.set_defaults(func=_cmd_show)
 
     fp = add(
         "fingerprint",

@@ -4,12 +4,15 @@ integer argument parsing and the one-line error report around a subcommand."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 from collections.abc import Callable
 
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
+#: A closed output pipe (``laeo-data list | head``): quiet, 128 + SIGPIPE like coreutils.
+EXIT_BROKEN_PIPE = 141
 
 
 class UsageError(Exception):
@@ -43,13 +46,19 @@ def run_command(
     """Run ``args.func(args)``; report a usage or runtime error as one line on stderr.
 
     Returns 0 on success (or the subcommand's own status), ``EXIT_USAGE`` for a
-    :class:`UsageError`, ``EXIT_RUNTIME`` for one of ``runtime_errors``, 130 on Ctrl-C. The
+    :class:`UsageError`, ``EXIT_RUNTIME`` for one of ``runtime_errors``, 130 on Ctrl-C and,
+    without a word, ``EXIT_BROKEN_PIPE`` when the reader of stdout went away. The
     traceback is printed too when ``args.debug`` is set; any other exception propagates.
     """
     error: BaseException
     try:
         status = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler
         return 0 if status is None else int(status)
+    except BrokenPipeError:  # `laeo-data list | head`: the reader left; stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # nothing more to flush at exit
+        return EXIT_BROKEN_PIPE
     except UsageError as err:
         code, error = EXIT_USAGE, err
     except runtime_errors as err:

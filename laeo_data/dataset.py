@@ -138,6 +138,9 @@ class Split:
             policy_param_names=self.policy_param_names,
         )
 
+    def __repr__(self) -> str:
+        return f"Split({self.summary()})"
+
     def summary(self) -> str:
         """One line: episodes, transitions, episode success rate, array shapes."""
         rate = float(self.episode_success().mean()) if self.num_episodes else float("nan")
@@ -181,6 +184,10 @@ class SuccessExamples:
 
     def __len__(self) -> int:
         return int(self.observations.shape[0])
+
+    def __repr__(self) -> str:
+        extra = f", images {tuple(self.images.shape[1:])}" if self.images is not None else ""
+        return f"SuccessExamples({len(self)} examples, obs {tuple(self.observations.shape[1:])}{extra})"
 
     def take(self, n: int | None) -> SuccessExamples:
         """The first ``n`` examples (the pool is stored shuffled, so prefixes are nested)."""
@@ -253,6 +260,10 @@ class Dataset:
         extra = f", images {tuple(ex.images.shape[1:])}" if ex.images is not None else ""
         lines.append(f"  success examples  {len(ex)}{extra}")
         return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        """:meth:`summary` in angle brackets (the arrays are too big to print)."""
+        return f"<Dataset {self.summary()}>"
 
     def recover_env(self, **overrides: Any):
         """Rebuild the exact environment the data came from (stored id + kwargs)."""

@@ -66,10 +66,12 @@ def resolve_path(
                 f"{sorted(local)}",
                 path=root,
             )
+        known = _known_names()
         raise DatasetError(
-            f"unknown dataset {spec!r}. Known datasets: {', '.join(_known_names()) or '(none)'}",
+            f"unknown dataset {spec!r}{paths.did_you_mean(name, known)}",
             path=root,
-            fix="pick one of those names, or pass a path to a .h5 file",
+            fix=f"pick one of the {len(known)} names `laeo-data list` shows, or pass a path to "
+            "a .h5 file",
         )
     want = max(recipe_versions) if pinned is None else pinned
     older = sorted(v for v in local if v < want)
@@ -92,7 +94,8 @@ def resolve_path(
         raise DatasetError(
             f"dataset {name!r} v{want} is not built yet (looked in {root})",
             path=root,
-            fix=f"build it with `laeo-data build {name}-v{want}`, or pass build=True",
+            fix=f"build it with `laeo-data build {name}-v{want}` (in Python: "
+            "laeo_data.load(name) builds on first use)",
         )
     print(f"laeo_data: building dataset {name!r} v{want} into {root} ...", file=sys.stderr)
     built = recipes.build(f"{name}-v{want}", progress=progress)

@@ -175,6 +175,32 @@ def _spaces(
     return obs_space, act_space
 
 
+def default_env_spec(dataset: Dataset) -> tuple[gym.envs.registration.EnvSpec | None, str]:
+    """``(spec, why)``: the env spec ``laeo-data export-minari`` records by default.
+
+    The dataset's registered env with its stored kwargs, so that Minari's
+    ``recover_environment()`` rebuilds the exact env the data came from; ``None`` (and the
+    reason) when the dataset records no env, or that env cannot be built or does not fit the
+    data."""
+    import dataclasses
+
+    from laeo_data.envs import register_envs
+
+    if dataset.env_id is None:
+        return None, "the dataset records no env id"
+    register_envs()
+    if dataset.env_id not in gym.registry:
+        return None, f"{dataset.env_id!r} is not a registered gymnasium env"
+    spec = gym.spec(dataset.env_id)
+    spec = dataclasses.replace(spec, kwargs={**spec.kwargs, **dataset.env_kwargs})
+    try:
+        _spaces(dataset, spec)  # builds it once; raises if it cannot or does not fit
+        spec.to_json()  # Minari stores it as JSON
+    except (DatasetError, ValueError, TypeError) as err:
+        return None, " ".join(str(err).split())
+    return spec, f"{dataset.env_id} {dataset.env_kwargs or ''}".rstrip()
+
+
 def export_minari(
     dataset: Dataset,
     dataset_id: str | None = None,

@@ -12,8 +12,10 @@ file.
 
 from __future__ import annotations
 
+import difflib
 import os
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 # Temp names, locks and fsync live in fileio; kept importable from here (``paths.file_lock``).
@@ -25,6 +27,13 @@ SUFFIX = ".h5"
 
 _FILE_RE = re.compile(r"^(?P<name>[^.][^/]*?)-v(?P<version>\d+)\.h5$")
 _NAME_RE = re.compile(r"^(?P<name>.+?)(?:-v(?P<version>\d+))?$")
+
+
+def did_you_mean(word: str, choices: Iterable[str]) -> str:
+    """``" (did you mean 'x'?)"`` with the closest of ``choices``, or ``""`` if none is close:
+    the hint every unknown name (dataset, method, preset, config field) gets."""
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def data_dir() -> Path:

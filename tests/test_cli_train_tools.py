@@ -72,6 +72,7 @@ def test_train_default_on_a_cpu_is_the_small_preset(toy, tmp_path, capsys, monke
     assert "warning: the paper preset on a CPU is slow" in seen["announce"]
 
 
+@pytest.mark.slow
 def test_fit_announce_prints_the_expected_time(capsys):
     from algo_helpers import point_dataset, tiny
 
