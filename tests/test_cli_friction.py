@@ -39,7 +39,7 @@ def test_list_has_a_header_a_legend_sizes_and_aligned_columns(root, capsys):
     assert all(row[col - 2 : col] == "  " for row in rows)  # aligned, however long the names
     built = next(row for row in rows if f" {name} " in row)
     assert built.split()[1] in ("B", "kB", "MB")  # its size
-    assert any("band:" in line and "built:" in line for line in lines[-2:])  # the legend
+    assert lines[-2].startswith("built: ") and lines[-1].startswith("band: ")  # the legend
 
 
 def test_a_closed_pipe_ends_quietly():
