@@ -3,9 +3,10 @@
 
 A video holds the first ``video_episodes`` evaluation episodes, frame by frame from the env's
 own camera (``render_mode="rgb_array"``), each frame with a coloured border (green: the episode
-succeeded, red: it did not; :func:`laeo_data.pictures.mark`) and a caption line (episode,
-reset seed, step, the outcome). The episodes are those :func:`laeo_algo.evaluate` runs
-(pre-solved resets are skipped there and so here). ``.mp4`` needs ``imageio-ffmpeg`` and ``.gif`` Pillow (``pip install 'laeo[video]'``).
+succeeded, red: it did not; :func:`laeo_data.pictures.mark`) and a caption (episode, step,
+outcome). The episodes are those :func:`laeo_algo.evaluate` runs (pre-solved resets are
+skipped there and so here). ``.mp4`` needs ``imageio-ffmpeg`` and ``.gif`` Pillow
+(``pip install 'laeo[video]'``).
 """
 
 from __future__ import annotations
@@ -118,12 +119,18 @@ def record_evaluation(
     shown = []
     for i, ep in enumerate(recorder.episodes):
         success = bool(any(ep["ok"][1:]))
-        first = next((t for t, ok in enumerate(ep["ok"]) if ok and t > 0), None)
-        outcome = f"success at step {first}" if success else "failure"
+        outcome = "success" if success else "failure"
         for t, frame in enumerate(ep["frames"]):
-            caption = f"ep {i} seed {ep['seed']} t={t}: {outcome}"
-            frames.append(mark(frame, success, caption, min_size))
-        shown.append({"seed": ep["seed"], "frames": len(ep["frames"]), "success": success})
+            frames.append(mark(frame, success, f"ep {i} t={t} {outcome}", min_size))
+        first = next((t for t, ok in enumerate(ep["ok"]) if ok and t > 0), None)
+        shown.append(
+            {
+                "seed": ep["seed"],
+                "frames": len(ep["frames"]),
+                "success": success,
+                "first_success": first,
+            }
+        )
     rate = env.metadata.get("render_fps") or 25
     try:
         out = write_frames(Path(path), frames, int(fps or rate))

@@ -125,3 +125,14 @@ def test_packages_ship_py_typed():
     for package in ("laeo_data", "laeo_algo"):
         assert (ROOT / package / "py.typed").is_file()
         assert f'"{package}" = ["py.typed"]' in text
+
+
+def test_docs_pictures_are_committed_and_small():
+    text = (ROOT / "docs" / "pictures.md").read_text()
+    for name in ("filmstrip.png", "eval.gif", "curves.png"):
+        path = ROOT / "docs" / "pictures" / name
+        assert f"(pictures/{name})" in text
+        assert 1_000 < path.stat().st_size < 300_000, (name, path.stat().st_size)
+    readme = (ROOT / "README.md").read_text()
+    for command in ("laeo plot", "--video", "--filmstrip", "laeo-data export-minari"):
+        assert command in readme

@@ -72,6 +72,16 @@ def test_train_default_on_a_cpu_is_the_small_preset(toy, tmp_path, capsys, monke
     assert "warning: the paper preset on a CPU is slow" in seen["announce"]
 
 
+def test_train_default_on_an_accelerator_is_the_paper_preset(toy, capsys, monkeypatch):
+    from laeo_algo import api
+
+    monkeypatch.setattr(api, "default_preset", lambda: ("paper", "JAX runs on gpu"))
+    status, out, _err = run(algo_cli.main, ["train", str(toy), "--show-config"], capsys)
+    assert status == 0
+    assert "preset paper (the default: JAX runs on gpu; --preset small to change it)" in out
+    assert f"critic_hidden{' ' * 8}= (1024, 1024)" in out
+
+
 @pytest.mark.slow
 def test_fit_announce_prints_the_expected_time(capsys):
     from algo_helpers import point_dataset, tiny
