@@ -16,6 +16,7 @@ from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.agents.oril import ORILAgent
 from laeo_algo.agents.purl import PURLAgent
 from laeo_algo.agents.td3bc import TD3BCOracleAgent
+from laeo_data.paths import did_you_mean
 
 _AGENT_CLASSES: tuple[type[AgentBase], ...] = (
     LAEOAgent,
@@ -42,7 +43,9 @@ PRESETS: dict[str, Any] = METHOD_PRESETS[LAEOAgent.name]
 def agent_class(method: str) -> type[AgentBase]:
     """The agent class of ``method``; an unknown name is a ``KeyError`` listing the known ones."""
     if method not in AGENTS:
-        raise KeyError(f"unknown method {method!r}; known: {sorted(AGENTS)}")
+        raise KeyError(
+            f"unknown method {method!r}{did_you_mean(method, AGENTS)}; known: {sorted(AGENTS)}"
+        )
     return AGENTS[method]
 
 
@@ -64,7 +67,10 @@ def get_config(preset: Any = None, method: str | None = None, **overrides: Any) 
         presets = agent_class(method or LAEOAgent.name).presets
         name = "paper" if preset is None else preset
         if name not in presets:
-            raise KeyError(f"unknown preset {name!r}; known: {sorted(presets)}")
+            raise KeyError(
+                f"unknown preset {name!r}{did_you_mean(str(name), presets)}; known: "
+                f"{sorted(presets)}"
+            )
         cfg = presets[name]
     return cfg.replace(**overrides) if overrides else cfg
 

@@ -134,6 +134,29 @@ def test_bad_set_and_names_are_one_usage_line(toy, tmp_path, capsys, extra, need
     assert not out.exists()
 
 
+def test_python_names_get_a_did_you_mean_too():
+    from laeo_algo.registry import agent_class, get_config
+
+    with pytest.raises(KeyError, match="did you mean 'small'"):
+        get_config("smal")
+    with pytest.raises(KeyError, match="did you mean 'oril'"):
+        agent_class("orill")
+
+
+def test_tensorboard_without_tensorboardx_is_one_line_before_training(
+    toy, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)  # import -> ImportError
+    out = tmp_path / "r"
+    argv = ["train", str(toy), "--tensorboard", "--out", str(out), "--no-progress"]
+    status, _out, err = run(algo_cli.main, argv, capsys)
+    assert status == 1
+    assert_one_line_error(
+        err, "--tensorboard needs tensorboardX", "pip install 'laeo[tensorboard]'"
+    )
+    assert not (out / "metrics.jsonl").exists()
+
+
 def test_stream_drops_lines_after_the_resume_step_and_a_cut_last_line(tmp_path):
     path = tmp_path / "metrics.jsonl"
     s = MetricsStream(path)
