@@ -67,8 +67,15 @@ def resolve_path(
                 path=root,
             )
         known = _known_names()
+        if len(known) <= 12:  # few enough to list
+            names = f"; known datasets: {', '.join(known) or '(none)'}"
+        else:  # the closest name and what is on disk, not every recipe
+            on_disk = sorted(paths.local_datasets())
+            names = f"; on disk: {', '.join(on_disk[:10]) or '(none)'}" + (
+                f" and {len(on_disk) - 10} more" if len(on_disk) > 10 else ""
+            )
         raise DatasetError(
-            f"unknown dataset {spec!r}{paths.did_you_mean(name, known)}",
+            f"unknown dataset {spec!r}{paths.did_you_mean(name, known)}{names}",
             path=root,
             fix=f"pick one of the {len(known)} names `laeo-data list` shows, or pass a path to "
             "a .h5 file",
