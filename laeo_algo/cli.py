@@ -263,7 +263,7 @@ def _eval(args: argparse.Namespace) -> None:
         f"{env_id}: success_rate={res.success_rate:.3f} ± {res.stderr:.3f} over {res.episodes} "
         f"episodes (reset seeds {args.seed}..{last}; {skipped} pre-solved "
         f"reset{'' if skipped == 1 else 's'} skipped"
-        + (f": {', '.join(map(str, res.skipped_seeds.tolist()))})" if skipped else ")")
+        + (f": {_few(res.skipped_seeds.tolist())})" if skipped else ")")
     )
     if shown is not None:
         marks = ", ".join(
@@ -279,6 +279,12 @@ def _eval(args: argparse.Namespace) -> None:
         from laeo_algo.checkpoint import write_atomic
 
         write_atomic(Path(args.json), json.dumps(summary, indent=1).encode())
+
+
+def _few(values: list[int], n: int = 10) -> str:
+    """The first ``n`` values, comma-separated, and how many more there are."""
+    more = f", ... ({len(values) - n} more)" if len(values) > n else ""
+    return ", ".join(map(str, values[:n])) + more
 
 
 def _plot(args: argparse.Namespace) -> None:

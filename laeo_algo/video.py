@@ -12,6 +12,7 @@ skipped there and so here). ``.mp4`` needs ``imageio-ffmpeg`` and ``.gif`` Pillo
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,9 @@ def make_render_env(env_id: str, kwargs: dict[str, Any]) -> gym.Env:
     from laeo_algo.evaluate import make_env
 
     try:
-        env = make_env(env_id, **{**kwargs, "render_mode": "rgb_array"})
+        with warnings.catch_warnings():  # "render_mode not in render_modes": checked below
+            warnings.simplefilter("ignore")
+            env = make_env(env_id, **{**kwargs, "render_mode": "rgb_array"})
     except Exception as err:  # gymnasium raises many kinds; all mean "cannot build it"
         raise RunError(
             f"--video: cannot build the env {env_id!r} with render_mode='rgb_array' "
