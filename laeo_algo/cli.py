@@ -509,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--scale", default="cpu", choices=list(SCALES))
     rr.add_argument("--out", default="docs/results")
     rr.set_defaults(func=_report)
+    from laeo_algo.online.cli import add_online_parser
+
+    add_online_parser(sub, parents=[common])
     return p
 
 

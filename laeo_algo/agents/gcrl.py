@@ -51,6 +51,12 @@ class GCRLConfig(LAEOConfig):
     """
 
     goal_average: GoalAverage = "policy"
+    # The reference's ``random_goals`` (contrastive_rl, SPEC 3a): 0.0 (default) trains the actor
+    # on each row's hindsight goal only; 0.5 computes the actor loss twice, once with the
+    # hindsight goals and once with the batch's goals rolled by one row
+    # (``jnp.roll(goal, 1, axis=0)``: another episode's future), the BC actions repeated; 1.0
+    # uses the rolled goals only.
+    random_goals: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -58,6 +64,8 @@ class GCRLConfig(LAEOConfig):
             raise ValueError(
                 f"goal_average must be 'policy' or 'pre_tanh', got {self.goal_average!r}"
             )
+        if self.random_goals not in (0.0, 0.5, 1.0):
+            raise ValueError(f"random_goals must be 0.0, 0.5 or 1.0, got {self.random_goals!r}")
 
 
 #: GCRL's named presets: LAEO's network sizes (see :func:`make_presets`).
@@ -112,12 +120,41 @@ class GCRLAgent(LAEOAgent):
         if h_obs is None:
             h_obs = self.encode(critic_params, batch.obs)
         h_obs = jax.lax.stop_gradient(h_obs)
+        if cfg.random_goals:
+            return self._random_goal_actor_loss(actor_params, critic_params, batch, key, h_obs)
         dist = self.actor.apply(actor_params, jnp.concatenate([batch.obs, batch.future], -1))
         nll = -dist.log_prob(batch.actions, cfg.log_prob_clip)
         a_pi = dist.sample(key)
         h_goal = jax.lax.stop_gradient(self.encode(critic_params, batch.future))
         b = batch.actions.shape[0]
         q = q_values(self.critic, critic_params, h_obs, a_pi, h_goal, "jensen", jnp.arange(b))
+        return regularised_actor_loss(cfg.bc_coef, nll, q, dist.std)
+
+    def _random_goal_actor_loss(
+        self,
+        actor_params: Any,
+        critic_params: Any,
+        batch: Batch,
+        key: jax.Array,
+        h_obs: jax.Array,
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """The actor loss with the reference's ``random_goals`` 0.5 (hindsight goals and the
+        goals rolled by one row, rows stacked, BC actions repeated) or 1.0 (rolled goals only).
+        ``critic_params`` and ``h_obs`` arrive stopped."""
+        cfg = self.config
+        obs, goal, actions = batch.obs, batch.future, batch.actions
+        rolled = jnp.roll(goal, 1, axis=0)
+        if cfg.random_goals == 0.5:
+            obs, actions = jnp.concatenate([obs, obs]), jnp.concatenate([actions, actions])
+            goal, h_obs = jnp.concatenate([goal, rolled]), jnp.concatenate([h_obs, h_obs])
+        else:
+            goal = rolled
+        dist = self.actor.apply(actor_params, jnp.concatenate([obs, goal], -1))
+        nll = -dist.log_prob(actions, cfg.log_prob_clip)
+        a_pi = dist.sample(key)
+        h_goal = jax.lax.stop_gradient(self.encode(critic_params, goal))
+        rows = jnp.arange(actions.shape[0])
+        q = q_values(self.critic, critic_params, h_obs, a_pi, h_goal, "jensen", rows)
         return regularised_actor_loss(cfg.bc_coef, nll, q, dist.std)
 
     def update(

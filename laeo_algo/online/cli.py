@@ -1,0 +1,112 @@
+"""``laeo online TASK --seed S --out DIR``: the command line of the online trainer.
+
+:func:`add_online_parser` adds the subcommand to ``laeo``'s parser; building it imports
+nothing heavy (JAX and the envs load when the command runs). Bad arguments are usage errors
+(exit 2, one line), found before any training starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from laeo_data.cli_common import UsageError, int_at_least, one_line
+
+#: Names of the presets (kept here so that building the parser imports no JAX; a test checks
+#: them against ``laeo_algo.online.config.PRESETS``).
+PRESET_NAMES = ("small", "paper")
+
+
+def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser] = ()) -> None:
+    """Add the ``online`` subcommand to ``subparsers`` (``parents``: shared options)."""
+    o = subparsers.add_parser(
+        "online",
+        parents=list(parents),
+        help="train online goal-conditioned contrastive RL on a state task, saving the actor "
+        "at every evaluation (docs/online.md)",
+    )
+    o.add_argument("task", help="a state env id, e.g. LAEO/FetchReach-v0 or LAEO/FetchPush-v0")
+    o.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    o.add_argument(
+        "--out",
+        required=True,
+        help="run folder (curve.json, actors/*.npz, checkpoint); an existing run there resumes",
+    )
+    o.add_argument(
+        "--preset",
+        default="small",
+        help=f"{' or '.join(PRESET_NAMES)} (default small: sized to a 2-core CPU)",
+    )
+    o.add_argument(
+        "--env-steps",
+        type=int_at_least(1),
+        default=None,
+        help="total env steps, >= 1 (default: the preset's); a resumed run may extend it",
+    )
+    o.add_argument("--no-progress", action="store_true", help="no progress line")
+    o.set_defaults(func=run_online)
+
+
+def _check_task(task: str) -> None:
+    import gymnasium as gym
+
+    import laeo_data  # noqa: F401  registers the LAEO ids
+    from laeo_algo.errors import RunError
+    from laeo_algo.evaluate import make_env
+    from laeo_algo.online.trainer import check_task
+
+    try:
+        gym.spec(task)
+    except gym.error.Error:
+        laeo_ids = sorted(i for i in gym.registry if i.startswith("LAEO/"))
+        raise UsageError(
+            f"TASK {task!r} is not a registered gymnasium env; LAEO envs: {', '.join(laeo_ids)}"
+        ) from None
+    env = make_env(task)
+    try:
+        check_task(env, task)
+    except RunError as err:
+        raise UsageError(f"TASK {one_line(err)}") from None
+    finally:
+        env.close()
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; pass a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {out} cannot be created ({err.strerror or err})") from None
+
+
+def run_online(args: argparse.Namespace) -> None:
+    """The ``online`` subcommand: check the arguments, train, print where the run is."""
+    if args.preset not in PRESET_NAMES:
+        raise UsageError(f"--preset {args.preset!r} is not an online preset; known: small, paper")
+    _check_task(args.task)
+    out = Path(args.out)
+    _check_out(out)
+    from laeo_algo.online.trainer import train_online
+
+    command = shlex.join(["laeo", *sys.argv[1:]]) if sys.argv[1:] else None
+    result = train_online(
+        args.task,
+        seed=args.seed,
+        out=out,
+        config=args.preset,
+        env_steps=args.env_steps,
+        progress=not args.no_progress,
+        command=command,
+    )
+    c = result.costs()
+    print(
+        f"{args.task}: {result.env_steps} env steps, {result.grad_steps} gradient steps, "
+        f"evaluator success {result.final_success:.0%}; "
+        f"{c['s_per_env_step'] * 1e3:.2f} ms per env step, "
+        f"{c['s_per_grad_step'] * 1e3:.2f} ms per gradient step; run in {out}"
+    )
