@@ -77,6 +77,11 @@ class OnlineConfig:
             raise ValueError(
                 f"grad_steps_per_env_step must be > 0, got {self.grad_steps_per_env_step}"
             )
+        if self.agent.compute_dtype != "float32":
+            raise ValueError(
+                "the online agent computes in float32 (agent.compute_dtype), so that the saved "
+                f"actors' numpy forward matches it; got {self.agent.compute_dtype!r}"
+            )
         if self.weights_dtype not in ("float32", "float16"):
             raise ValueError(
                 f"weights_dtype must be float32 or float16, got {self.weights_dtype!r}"

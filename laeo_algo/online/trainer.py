@@ -194,9 +194,17 @@ class OnlineResult:
         }
 
 
-def _comparable(config: dict[str, Any]) -> dict[str, Any]:
-    """A config dict without the fields a resumed run may change (its length)."""
-    return {k: v for k, v in config.items() if k != "env_steps"}
+def _config_diff(mine: OnlineConfig, saved: dict[str, Any]) -> list[str]:
+    """Fields in which a saved config differs from ``mine``, ignoring the run's length (which
+    a resumed run may change); an unreadable saved config is one difference, ``config``."""
+    try:
+        theirs = OnlineConfig(**saved).to_dict()
+    except (TypeError, ValueError):
+        return ["config"]
+    ours = mine.to_dict()
+    flat = [(k, v, theirs.get(k)) for k, v in ours.items() if k not in ("agent", "env_steps")]
+    flat += [(f"agent.{k}", v, theirs["agent"].get(k)) for k, v in ours["agent"].items()]
+    return [k for k, a, b in flat if a != b]
 
 
 # ----------------------------------------------------------------------------- the trainer
@@ -392,11 +400,9 @@ class _Run:
             raise RunError(
                 f"{self.out}: holds a checkpoint that is not an online run; use another --out"
             )
-        mine = {"task": self.task, "seed": self.seed, "config": _comparable(self.cfg.to_dict())}
-        theirs = {k: meta.get(k) for k in ("task", "seed")}
-        theirs["config"] = _comparable(meta.get("config", {}))
-        if theirs != mine:
-            diff = [k for k in mine if mine[k] != theirs[k]]
+        diff = [k for k in ("task", "seed") if meta.get(k) != getattr(self, k)]
+        diff += _config_diff(self.cfg, meta.get("config", {}))
+        if diff:
             raise RunError(
                 f"{self.out}: its checkpoint is of another run (different {', '.join(diff)}); "
                 "use another --out or the same task, seed and config"
