@@ -334,3 +334,21 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys, argv, needle):
     lines = [line for line in err.strip().splitlines() if "error" in line.lower()]
     assert len(lines) == 1 and needle in lines[0], err
     assert not (tmp_path / "run" / "checkpoint.msgpack").exists()
+
+
+@pytest.mark.slow
+def test_cli_runs_a_short_online_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["online", "LAEO/FetchReach-v0", "--seed", "3", "--out", str(out)]
+    code, _ = _run_cli([*argv, "--env-steps", "100", "--no-progress"], capsys)
+    assert code == 0
+    curve = json.loads((out / "curve.json").read_text())
+    assert curve["command"] == (
+        f"laeo online LAEO/FetchReach-v0 --seed 3 --out {out} --preset small --env-steps 100"
+    )
+    # one round of the small preset's 4 actors is 200 env steps; evaluations at 0 and the end
+    assert [p["env_steps"] for p in curve["points"]] == [0, 200]
+    assert sorted(p.name for p in (out / "actors").iterdir()) == [
+        "env000000000.npz",
+        "env000000200.npz",
+    ]

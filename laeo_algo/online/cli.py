@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -93,7 +92,11 @@ def run_online(args: argparse.Namespace) -> None:
     _check_out(out)
     from laeo_algo.online.trainer import train_online
 
-    command = shlex.join(["laeo", *sys.argv[1:]]) if sys.argv[1:] else None
+    words = ["laeo", "online", args.task, "--seed", str(args.seed), "--out", str(out)]
+    words += ["--preset", args.preset]
+    if args.env_steps is not None:
+        words += ["--env-steps", str(args.env_steps)]
+    command = shlex.join(words)
     result = train_online(
         args.task,
         seed=args.seed,
@@ -104,9 +107,13 @@ def run_online(args: argparse.Namespace) -> None:
         command=command,
     )
     c = result.costs()
+    grad = (
+        f"{c['s_per_grad_step'] * 1e3:.2f} ms per gradient step"
+        if result.grad_steps
+        else "no gradient step yet (still in the warm-up)"
+    )
     print(
         f"{args.task}: {result.env_steps} env steps, {result.grad_steps} gradient steps, "
         f"evaluator success {result.final_success:.0%}; "
-        f"{c['s_per_env_step'] * 1e3:.2f} ms per env step, "
-        f"{c['s_per_grad_step'] * 1e3:.2f} ms per gradient step; run in {out}"
+        f"{c['s_per_env_step'] * 1e3:.2f} ms per env step, {grad}; run in {out}"
     )

@@ -184,11 +184,14 @@ class OnlineResult:
         return float(self.curve[-1]["success_rate"]) if self.curve else float("nan")
 
     def costs(self) -> dict[str, float]:
-        """Seconds per env step (actors, policy calls included) and per gradient step."""
+        """Seconds per env step (actors, policy calls included) and per gradient step (NaN
+        before the first; both include compilation)."""
         t = self.timing
         return {
             "s_per_env_step": t.get("actor_s", 0.0) / max(self.env_steps, 1),
-            "s_per_grad_step": t.get("train_s", 0.0) / max(self.grad_steps, 1),
+            "s_per_grad_step": (
+                t.get("train_s", 0.0) / self.grad_steps if self.grad_steps else float("nan")
+            ),
             "eval_s": t.get("eval_s", 0.0),
             "wall_s": t.get("wall_s", 0.0),
         }
