@@ -240,6 +240,23 @@ def test_numpy_policy_imports_no_jax():
     assert done.stdout.strip() == "[]"
 
 
+# ----------------------------------------------------------------------------- the goal
+@pytest.mark.parametrize("task, achieved", [("LAEO/FetchReach-v0", 0), ("LAEO/FetchPush-v0", 3)])
+def test_goal_state_is_a_solved_full_state(task, achieved):
+    from laeo_algo.evaluate import make_env
+    from laeo_algo.online.trainer import goal_state
+
+    env = make_env(task)
+    try:
+        goal = goal_state(env, seed=0)
+        assert goal.shape == env.observation_space.shape and goal.dtype == np.float32
+        # the gripper (Reach) or the block (Push) is within the success radius of the goal
+        assert np.linalg.norm(goal[achieved : achieved + 3] - env.unwrapped.goal) < 0.05
+        np.testing.assert_array_equal(goal_state(env, seed=0), goal)  # deterministic
+    finally:
+        env.close()
+
+
 # ----------------------------------------------------------------------------- end to end
 def tiny_config(env_steps: int = 400) -> OnlineConfig:
     return PRESETS["small"].replace(
