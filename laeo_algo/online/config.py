@@ -38,9 +38,10 @@ def _reference_agent() -> GCRLConfig:
         compute_dtype="float32",
         steps_per_call=10,
         num_success_examples=1,
-        # The reference fed raw observations; True standardises them with the statistics of
-        # the warm-up episodes, frozen for the run.
-        normalize_obs=False,
+        # Standardise with the statistics of the warm-up episodes, frozen for the run (the
+        # reference fed raw observations; on FetchReach raw inputs had learned nothing after
+        # 2,200 gradient steps where standardised ones reached 100%: docs/online.md).
+        normalize_obs=True,
     )
 
 

@@ -1,0 +1,45 @@
+"""A short learning check of the online trainer (docs/online.md, "Observation standardisation").
+
+The ``small`` preset with batch 32, a warm-up of 32 episodes, 0.5 gradient steps per env step
+and 6,000 env steps (evaluations every 1,000, 10 episodes), once with standardised and once
+with raw observations; prints each success curve. About a minute per run on 2 cores.
+
+    python benchmarks/online_check.py LAEO/FetchReach-v0 --seed 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+
+from laeo_algo.online.config import PRESETS
+from laeo_algo.online.trainer import train_online
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("task")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env-steps", type=int, default=6_000)
+    args = p.parse_args(argv)
+    for normalize in (True, False):
+        cfg = PRESETS["small"].replace(
+            env_steps=args.env_steps,
+            min_buffer_transitions=0,
+            eval_every=1_000,
+            eval_episodes=10,
+            grad_steps_per_env_step=0.5,
+            agent={"batch_size": 32, "normalize_obs": normalize},
+        )
+        with tempfile.TemporaryDirectory(prefix="online-check-") as out:
+            r = train_online(args.task, seed=args.seed, out=out, config=cfg, progress=False)
+        curve = [(q["env_steps"], q["grad_steps"], q["success_rate"]) for q in r.curve]
+        print(
+            f"normalize_obs={normalize}: (env steps, gradient steps, success) {json.dumps(curve)}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
