@@ -12,7 +12,13 @@ import optax
 import pytest
 
 from laeo_algo.agents.base import Batch, DataSpec
-from laeo_algo.agents.laeo import LAEOAgent, one_step_logits, td_infonce_loss
+from laeo_algo.agents.laeo import (
+    LAEOAgent,
+    action_negative_loss,
+    critic_loss_from_logits,
+    one_step_logits,
+    td_infonce_loss,
+)
 from laeo_algo.diagnostics import roc_auc
 from laeo_algo.registry import get_config
 
@@ -253,3 +259,36 @@ def test_roc_auc_equals_pair_counting() -> None:
     assert roc_auc(scores, labels) == pytest.approx(want)
     assert roc_auc(scores, np.zeros(60, bool)) is None
     assert roc_auc(np.arange(4.0), [False, False, True, True]) == 1.0
+
+
+def test_action_negatives_add_swapped_action_logits_labelled_zero() -> None:
+    cfg = dict(critic_hidden=(16,), repr_dim=8, actor_hidden=(16,), batch_size=6)
+    plain = LAEOAgent(get_config("small", **cfg), DataSpec((3,), 2, False, 5))
+    with_neg = LAEOAgent(
+        get_config("small", action_negative_weight=0.5, **cfg), DataSpec((3,), 2, False, 5)
+    )
+    state = plain.init(jax.random.PRNGKey(0))
+    batch = _batch(4)
+    p = state.params["critic"]
+    base, _, _ = plain.critic_loss(p, batch)
+    total, metrics, _ = with_neg.critic_loss(p, batch)
+    # By hand: f(s_i, a_{i-1}, f_i) from the critic's row-wise score, sigmoid CE against 0.
+    swapped = jnp.roll(batch.actions, 1, axis=0)
+    neg = np.asarray(plain.critic.apply(p, batch.obs, swapped, batch.future), np.float64)
+    want_extra = np.mean(np.log1p(np.exp(neg)))
+    np.testing.assert_allclose(float(metrics["action_negative_loss"]), want_extra, rtol=1e-5)
+    np.testing.assert_allclose(float(total), float(base) + 0.5 * want_extra, rtol=1e-5)
+    # The paper's loss itself is unchanged by the option's code path.
+    logits = jnp.einsum(
+        "hir,hjr->hij",
+        plain.critic.apply(p, batch.obs, batch.actions, method=plain.critic.phi),
+        plain.critic.apply(p, batch.future, method=plain.critic.psi),
+    )
+    np.testing.assert_allclose(float(base), float(critic_loss_from_logits(logits)), rtol=1e-6)
+    # Its gradient pushes swapped-action logits down: d/dlogit = sigmoid(logit) / n > 0.
+    g = jax.grad(action_negative_loss)(jnp.asarray(neg))
+    np.testing.assert_allclose(np.asarray(g), 1 / (1 + np.exp(-neg)) / neg.size, rtol=1e-5)
+    with pytest.raises(ValueError, match="mc_nce"):
+        get_config("small", action_negative_weight=1.0, critic_variant="td_infonce")
+    with pytest.raises(ValueError, match=">= 0"):
+        get_config("small", action_negative_weight=-1.0)

@@ -376,10 +376,11 @@ def test_low_quality_study_plans_every_variant_and_shares_the_baselines_runs():
         assert {(c.group, c.seed) for c in mine} == {(r, s) for r in rows for s in (0, 1, 2)}
     for c in cells:
         if c.variant:
-            assert c.overrides == VARIANTS[c.variant][1]
-            assert c.overrides["critic_variant"] == "td_infonce"
-        # The LAEO runs of the FetchPush rows record the diagnostics, nothing else does.
-        assert c.diagnose == (c.method == "laeo" and c.group in ("FetchPush (hard)", "FetchPush"))
+            assert c.overrides == VARIANTS[c.variant][1] and c.overrides
+        # The variants' runs and the paper's seed 0 on the FetchPush rows record the
+        # diagnostics, nothing else does.
+        fetch_push = c.method == "laeo" and c.group in ("FetchPush (hard)", "FetchPush")
+        assert c.diagnose == (fetch_push and (bool(c.variant) or c.seed == 0))
 
     def key(exp, group, label):
         return next(
@@ -397,6 +398,8 @@ def test_low_quality_study_plans_every_variant_and_shares_the_baselines_runs():
     )
     # A diagnosed run and each variant are runs of their own.
     assert key("low_quality_data", "FetchPush", "laeo") != key("benchmark", "FetchPush", "laeo")
+    seed1 = [c for c in cells if (c.group, c.label, c.seed) == ("FetchPush", "laeo", 1)]
+    assert seed1[0].fit_key(cpu) in {c.fit_key(cpu) for c in EXPERIMENTS["benchmark"].cells(cpu)}
     assert len({key("low_quality_data", "FetchPush", m) for m in STUDY_METHODS}) == len(
         STUDY_METHODS
     )

@@ -69,6 +69,11 @@ class LAEOConfig(ConfigMixin):
     target_tau: float = 0.005
     td_logsumexp_penalty: float = 0.01
     td_example_goals: int = 0
+    # mc_nce only: weight of a second set of negatives that share the state and the future but
+    # not the action, (s_i, a_{i-1}, f_i), labelled 0 (0: off, the paper's loss). In-batch
+    # negatives come from other episodes, so the state alone tells them apart and the critic
+    # need not learn how the action changes the future; these negatives do not allow that.
+    action_negative_weight: float = 0.0
     bc_coef: float = 0.5  # lambda: weight of -log pi(a_data|s); (1 - lambda) weighs -q
     # Optimiser (Adam for both networks).
     actor_lr: float = 3e-4
@@ -115,6 +120,12 @@ class LAEOConfig(ConfigMixin):
             raise ValueError(f"target_tau must be in (0, 1], got {self.target_tau}")
         if self.td_logsumexp_penalty < 0 or self.td_example_goals < 0:
             raise ValueError("td_logsumexp_penalty and td_example_goals must be >= 0")
+        if self.action_negative_weight < 0:
+            raise ValueError(
+                f"action_negative_weight must be >= 0, got {self.action_negative_weight}"
+            )
+        if self.action_negative_weight and self.critic_variant != "mc_nce":
+            raise ValueError("action_negative_weight is an option of critic_variant='mc_nce'")
         if not 0.0 <= self.bc_coef <= 1.0:
             raise ValueError(f"bc_coef must be in [0, 1], got {self.bc_coef}")
         if self.num_critics < 1 or self.steps_per_call < 1:
@@ -152,6 +163,12 @@ def critic_loss_from_logits(logits: jax.Array) -> jax.Array:
     """Sigmoid CE against the identity, mean over the B^2 entries, averaged over heads."""
     labels = jnp.eye(logits.shape[-1], dtype=logits.dtype)
     return jnp.mean(optax.sigmoid_binary_cross_entropy(logits, labels))
+
+
+def action_negative_loss(logits: jax.Array) -> jax.Array:
+    """Sigmoid CE of swapped-action logits ``f_h(s_i, a_j, f_i)`` against 0, mean over rows and
+    heads (the ``action_negative_weight`` term of the Monte Carlo critic)."""
+    return jnp.mean(optax.sigmoid_binary_cross_entropy(logits, jnp.zeros_like(logits)))
 
 
 def one_step_logits(logits: jax.Array, positive: jax.Array) -> jax.Array:
@@ -310,9 +327,19 @@ class LAEOAgent(AgentBase):
         """NCE loss, metrics and the encoded batch observations (reused by the actor loss)."""
         h_obs = self.encode(critic_params, batch.obs)
         h_fut = self.encode(critic_params, batch.future)
-        logits = nce_logits(self.critic, critic_params, h_obs, batch.actions, h_fut)
+        sa = self.critic.apply(critic_params, h_obs, batch.actions, method=ContrastiveCritic.phi)
+        g = self.critic.apply(critic_params, h_fut, method=ContrastiveCritic.psi)
+        logits = jnp.einsum("hir,hjr->hij", sa, g)
         loss = critic_loss_from_logits(logits)
-        return loss, _logit_metrics(loss, logits), h_obs
+        metrics = _logit_metrics(loss, logits)
+        if self.config.action_negative_weight:
+            swapped = jnp.roll(batch.actions, 1, axis=0)  # another episode's action
+            sa_neg = self.critic.apply(critic_params, h_obs, swapped, method=ContrastiveCritic.phi)
+            neg = jnp.sum(sa_neg * g, axis=-1)  # (H, B): f(s_i, a_{i-1}, f_i)
+            extra = action_negative_loss(neg)
+            loss = loss + self.config.action_negative_weight * extra
+            metrics = {**metrics, "critic_loss": loss, "action_negative_loss": extra}
+        return loss, metrics, h_obs
 
     def td_critic_loss(
         self,

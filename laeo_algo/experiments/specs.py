@@ -76,6 +76,9 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # The same with 64 success examples among the candidate futures of the TD term, so that
     # the bootstrapped occupancy is learned at the states the readout asks about.
     "laeo_td_examples": ("laeo", {"critic_variant": "td_infonce", "td_example_goals": 64}),
+    # The paper's Monte Carlo critic plus negatives that differ from a positive only in the
+    # action, so that it must learn how the action changes the future.
+    "laeo_action_neg": ("laeo", {"action_negative_weight": 1.0}),
 }
 
 
@@ -333,10 +336,13 @@ STUDY_TASKS = [
     ("SawyerWindowOpen", "sawyer_window_open_medium", None),
     ("SawyerDrawerClose", "sawyer_drawer_close_medium", None),
 ]
-STUDY_VARIANTS = ("laeo_td", "laeo_td_examples")
+# laeo_td_examples (VARIANTS) is an option the study does not run: its TD cost (2.5x the paper's
+# critic per step here) did not fit beside laeo_td in this machine's budget.
+STUDY_VARIANTS = ("laeo_td", "laeo_action_neg")
 STUDY_METHODS = ("laeo", *STUDY_VARIANTS, "oril", "bc_success")
 #: Rows whose LAEO runs record the critic diagnostics along the curve (a hard set and its
-#: medium set: the mechanism is read from the difference).
+#: medium set: the mechanism is read from the difference): every variant run, and the paper's
+#: LAEO on seed 0 (its other seeds are the benchmark / data-quality runs, shared).
 STUDY_DIAGNOSED_ROWS = ("FetchPush (hard)", "FetchPush")
 STUDY_HARD_ROWS = ("FetchPush (hard)", "FetchReach (hard)")
 
@@ -348,7 +354,7 @@ def _study_cells(scale: Scale) -> list[Cell]:
         if cell.method != "laeo":
             cells.append(cell)
             continue
-        cells.append(dataclasses.replace(cell, diagnose=diagnose))
+        cells.append(dataclasses.replace(cell, diagnose=diagnose and cell.seed == 0))
         cells.extend(
             dataclasses.replace(cell, variant=v, diagnose=diagnose) for v in STUDY_VARIANTS
         )
