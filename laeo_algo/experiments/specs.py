@@ -348,17 +348,28 @@ STUDY_HARD_ROWS = ("FetchPush (hard)", "FetchReach (hard)")
 
 
 def _study_cells(scale: Scale) -> list[Cell]:
+    """The study's cells in the order the runner trains them (cheap runs first, see below)."""
     cells = []
     for cell in _grid("low_quality_data", STUDY_TASKS, ("laeo", "oril", "bc_success"), scale):
-        diagnose = cell.method == "laeo" and cell.group in STUDY_DIAGNOSED_ROWS
         if cell.method != "laeo":
             cells.append(cell)
             continue
+        diagnose = cell.group in STUDY_DIAGNOSED_ROWS
         cells.append(dataclasses.replace(cell, diagnose=diagnose and cell.seed == 0))
-        cells.extend(
-            dataclasses.replace(cell, variant=v, diagnose=diagnose) for v in STUDY_VARIANTS
-        )
-    return cells
+    variants = [
+        dataclasses.replace(c, variant=v, diagnose=c.group in STUDY_DIAGNOSED_ROWS)
+        for v in reversed(STUDY_VARIANTS)
+        for c in cells
+        if c.method == "laeo" and not c.variant
+    ]
+    order = {label: i for i, (label, _, _) in enumerate(STUDY_TASKS)}
+    # Row by row: the paper's LAEO, bc_success and ORIL (cheap or shared), then the variants,
+    # cheapest first; the TD critic's runs (2.5x a paper run here) come after every row's.
+    rank = {m: i for i, m in enumerate(("laeo", "bc_success", "oril", *reversed(STUDY_VARIANTS)))}
+    return sorted(
+        cells + variants,
+        key=lambda c: (c.label == "laeo_td", order[c.group], rank[c.label], c.seed),
+    )
 
 
 def _study_comparisons(rows: list[str]) -> list[Comparison]:
