@@ -130,6 +130,8 @@ def test_presets_and_config_validation():
     assert set(PRESETS) == set(PRESET_NAMES)
     paper = PRESETS["paper"]
     assert paper.agent.random_goals == 0.5 and paper.agent.batch_size == 256
+    assert paper.agent.target_entropy == 0.0 and paper.agent.min_std == 1e-6
+    assert PRESETS["small"].agent.target_entropy is None
     assert paper.agent.repr_dim == 64 and paper.agent.critic_hidden == (256, 256)
     assert paper.num_envs == 4 and paper.agent.discount == 0.99
     small = get_online_config("small")
@@ -174,11 +176,74 @@ def test_random_goals_half_averages_hindsight_and_rolled_goal_losses():
     assert losses[0.5] == pytest.approx((losses[0.0] + losses[1.0]) / 2, rel=1e-5)
 
 
+# ----------------------------------------------------------------------------- entropy
+def test_tanh_gaussian_sample_log_density_matches_tanh_gaussian_log_prob():
+    from laeo_algo.networks import TanhGaussian
+    from laeo_algo.online.agent import tanh_gaussian_sample
+
+    rng = np.random.default_rng(5)
+    mean = jnp.asarray(rng.normal(size=(256, 3)) * 0.5, jnp.float32)
+    std = jnp.asarray(rng.uniform(0.1, 0.6, size=(256, 3)), jnp.float32)
+    a, logp = tanh_gaussian_sample(mean, std, jax.random.PRNGKey(0))
+    inside = np.all(np.abs(np.asarray(a)) < 0.99, axis=-1)
+    assert inside.mean() > 0.9
+    want = TanhGaussian(mean, std).log_prob(a, clip=0.999)
+    np.testing.assert_allclose(np.asarray(logp)[inside], np.asarray(want)[inside], atol=2e-3)
+
+
+def _entropy_agent(target):
+    from laeo_algo.online.agent import OnlineAgentConfig, OnlineGCRLAgent
+
+    cfg = OnlineAgentConfig(
+        critic_hidden=(8,),
+        actor_hidden=(8,),
+        repr_dim=4,
+        batch_size=4,
+        bc_coef=0.0,
+        compute_dtype="float32",
+        random_goals=0.5,
+        target_entropy=target,
+    )
+    return OnlineGCRLAgent(cfg, DataSpec((D,), A, False, 1))
+
+
+def test_no_target_entropy_is_the_gcrl_agent():
+    agent = _entropy_agent(None)
+    gcrl = GCRLAgent(GCRLConfig(**{k: v for k, v in agent.config.__dict__.items()
+                                   if k != "target_entropy"}), agent.spec)  # fmt: skip
+    s1, s2 = agent.init(jax.random.PRNGKey(0)), gcrl.init(jax.random.PRNGKey(0))
+    assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(s2)
+    buf = _filled(8, 8)
+    data = buf.device_data()
+    for x, y in zip(
+        jax.tree_util.tree_leaves(agent.update(s1, data)[0]),
+        jax.tree_util.tree_leaves(gcrl.update(s2, data)[0]),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("target, rises", [(50.0, True), (-50.0, False)])
+def test_adaptive_entropy_moves_alpha_toward_the_target(target, rises):
+    agent = _entropy_agent(target)
+    state = agent.init(jax.random.PRNGKey(0))
+    assert float(state.params["actor"]["entropy"]["log_alpha"]) == 0.0
+    data = _filled(8, 8).device_data()
+    for _ in range(3):
+        state, metrics = agent.update(state, data)
+    log_alpha = float(state.params["actor"]["entropy"]["log_alpha"])
+    assert (log_alpha > 0) == rises and log_alpha != 0.0
+    assert {"alpha", "entropy", "alpha_loss"} <= set(metrics)
+    assert np.isfinite(float(metrics["actor_loss"]))
+
+
 # ----------------------------------------------------------------------------- npz policy
-def _saved_policy(tmp_path, dtype="float32"):
-    cfg = PRESETS["small"].agent.replace(critic_hidden=(8,), actor_hidden=(32, 16), repr_dim=4)
+def _saved_policy(tmp_path, dtype="float32", preset="small"):
+    from laeo_algo.online.agent import OnlineGCRLAgent
+
+    cfg = PRESETS[preset].agent.replace(critic_hidden=(8,), actor_hidden=(32, 16), repr_dim=4)
     d, a = 7, 4
-    agent = GCRLAgent(cfg, DataSpec((d,), a, False, 1))
+    agent = OnlineGCRLAgent(cfg, DataSpec((d,), a, False, 1))
     state = agent.init(jax.random.PRNGKey(3))
     rng = np.random.default_rng(4)
     norm = ObsNormalizer(
@@ -200,8 +265,9 @@ def _saved_policy(tmp_path, dtype="float32"):
     return agent, params, norm, path, rng
 
 
-def test_numpy_policy_matches_the_jax_actor(tmp_path):
-    agent, params, norm, path, rng = _saved_policy(tmp_path)
+@pytest.mark.parametrize("preset", ["small", "paper"])  # paper: with the entropy variable
+def test_numpy_policy_matches_the_jax_actor(tmp_path, preset):
+    agent, params, norm, path, rng = _saved_policy(tmp_path, preset=preset)
     policy = NpzPolicy.load(path)
     assert (policy.obs_dim, policy.action_dim) == (7, 4) and policy.meta["task"] == "toy"
     obs = (rng.normal(size=(64, 7)) * 3).astype(np.float32)

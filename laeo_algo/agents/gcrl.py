@@ -130,6 +130,25 @@ class GCRLAgent(LAEOAgent):
         q = q_values(self.critic, critic_params, h_obs, a_pi, h_goal, "jensen", jnp.arange(b))
         return regularised_actor_loss(cfg.bc_coef, nll, q, dist.std)
 
+    def actor_rows(
+        self, batch: Batch, h_obs: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """``(obs, goal, actions, h_obs)`` rows of the actor loss under ``random_goals``: the
+        batch with its hindsight goals (0.0), with the goals rolled by one row (1.0), or both
+        stacked with the states and BC actions repeated (0.5)."""
+        obs, goal, actions = batch.obs, batch.future, batch.actions
+        if not self.config.random_goals:
+            return obs, goal, actions, h_obs
+        rolled = jnp.roll(goal, 1, axis=0)
+        if self.config.random_goals == 1.0:
+            return obs, rolled, actions, h_obs
+        return (
+            jnp.concatenate([obs, obs]),
+            jnp.concatenate([goal, rolled]),
+            jnp.concatenate([actions, actions]),
+            jnp.concatenate([h_obs, h_obs]),
+        )
+
     def _random_goal_actor_loss(
         self,
         actor_params: Any,
@@ -142,13 +161,7 @@ class GCRLAgent(LAEOAgent):
         goals rolled by one row, rows stacked, BC actions repeated) or 1.0 (rolled goals only).
         ``critic_params`` and ``h_obs`` arrive stopped."""
         cfg = self.config
-        obs, goal, actions = batch.obs, batch.future, batch.actions
-        rolled = jnp.roll(goal, 1, axis=0)
-        if cfg.random_goals == 0.5:
-            obs, actions = jnp.concatenate([obs, obs]), jnp.concatenate([actions, actions])
-            goal, h_obs = jnp.concatenate([goal, rolled]), jnp.concatenate([h_obs, h_obs])
-        else:
-            goal = rolled
+        obs, goal, actions, h_obs = self.actor_rows(batch, h_obs)
         dist = self.actor.apply(actor_params, jnp.concatenate([obs, goal], -1))
         nll = -dist.log_prob(actions, cfg.log_prob_clip)
         a_pi = dist.sample(key)

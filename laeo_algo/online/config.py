@@ -16,12 +16,13 @@ from typing import Any, Literal
 
 from laeo_algo.agents.gcrl import GCRLConfig
 from laeo_algo.evaluate import EVAL_SEED
+from laeo_algo.online.agent import OnlineAgentConfig
 
 WeightsDtype = Literal["float32", "float16"]
 
 
-def _reference_agent() -> GCRLConfig:
-    return GCRLConfig(
+def _reference_agent() -> OnlineAgentConfig:
+    return OnlineAgentConfig(
         critic_hidden=(256, 256),
         actor_hidden=(256, 256),
         repr_dim=64,
@@ -30,10 +31,11 @@ def _reference_agent() -> GCRLConfig:
         actor_lr=3e-4,
         critic_lr=3e-4,
         discount=0.99,
-        # Online CRL has no BC term (contrastive_rl's bc_coef = 0); the actor's min std is the
-        # exploration floor that replaces the reference's adaptive entropy (docs/online.md).
+        # Online CRL has no BC term (contrastive_rl's bc_coef = 0); adaptive entropy with
+        # target 0 and an actor min std of 1e-6, as the reference.
         bc_coef=0.0,
-        min_std=0.1,
+        min_std=1e-6,
+        target_entropy=0.0,
         random_goals=0.5,
         compute_dtype="float32",
         steps_per_call=10,
@@ -54,7 +56,7 @@ class OnlineConfig:
     :meth:`warmup_episodes` episodes), in whole jitted calls of ``agent.steps_per_call``.
     """
 
-    agent: GCRLConfig = field(default_factory=_reference_agent)
+    agent: OnlineAgentConfig = field(default_factory=_reference_agent)
     env_steps: int = 1_000_000  # total env steps of all actors
     grad_steps_per_env_step: float = 1.0
     num_envs: int = 4  # actors, stepped in lockstep in this process, one batched policy call
@@ -68,7 +70,9 @@ class OnlineConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.agent, dict):  # from JSON
-            object.__setattr__(self, "agent", GCRLConfig(**self.agent))
+            object.__setattr__(self, "agent", OnlineAgentConfig(**self.agent))
+        elif type(self.agent) is GCRLConfig:  # a plain GCRL config: no entropy term
+            object.__setattr__(self, "agent", OnlineAgentConfig(**dataclasses.asdict(self.agent)))
         for name in ("env_steps", "num_envs", "buffer_transitions", "eval_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -115,6 +119,9 @@ class OnlineConfig:
 PRESETS: dict[str, OnlineConfig] = {
     "paper": OnlineConfig(),
     "small": OnlineConfig(
+        # No entropy term, the actor's min std 0.1 as the exploration floor: it learned
+        # FetchReach faster than the reference's adaptive entropy in docs/online.md's check.
+        agent=_reference_agent().replace(target_entropy=None, min_std=0.1),
         env_steps=100_000,
         grad_steps_per_env_step=0.25,
         buffer_transitions=100_000,

@@ -37,7 +37,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from laeo_algo.agents.base import DataSpec, run_steps
-from laeo_algo.agents.gcrl import GCRLAgent
 from laeo_algo.checkpoint import read_checkpoint, restore_state, save_checkpoint
 from laeo_algo.errors import RunError
 from laeo_algo.evaluate import (
@@ -48,6 +47,7 @@ from laeo_algo.evaluate import (
     make_env,
 )
 from laeo_algo.normalization import ObsNormalizer
+from laeo_algo.online.agent import OnlineGCRLAgent
 from laeo_algo.online.buffer import EpisodeBuffer
 from laeo_algo.online.config import OnlineConfig, get_online_config
 from laeo_algo.train import NonFiniteLossError
@@ -108,7 +108,7 @@ def actor_layers(actor_params: Any) -> tuple[list[np.ndarray], list[np.ndarray]]
 
 @partial(jax.jit, static_argnums=(0,))
 def _sample_actions(
-    agent: GCRLAgent,
+    agent: OnlineGCRLAgent,
     actor_params: Any,
     obs: jax.Array,
     goal: jax.Array,
@@ -222,7 +222,7 @@ class _Run:
         self.options = evaluation_reset_options(self.eval_env)
         self.goal = goal_state(self.eval_env, cfg.goal_seed)
         self.spec = DataSpec((d,), a, False, 1)
-        self.agent = GCRLAgent(cfg.agent, self.spec)
+        self.agent = OnlineGCRLAgent(cfg.agent, self.spec)
         self.buffer = EpisodeBuffer(cfg.capacity(self.horizon), self.horizon, d, a, self.goal[None])
         key = jax.random.PRNGKey(self.seed)
         k_init, self.actor_key = jax.random.split(key)
@@ -367,7 +367,7 @@ class _Run:
     def meta(self, buffer_name: str) -> dict[str, Any]:
         return {
             "kind": KIND,
-            "agent": GCRLAgent.name,
+            "agent": OnlineGCRLAgent.name,
             "task": self.task,
             "seed": self.seed,
             "config": self.cfg.to_dict(),

@@ -1,0 +1,110 @@
+"""The online agent: GCRL (:mod:`laeo_algo.agents.gcrl`) plus the reference's adaptive entropy.
+
+With ``target_entropy=None`` (the default) this is :class:`~laeo_algo.agents.gcrl.GCRLAgent`
+unchanged. With a target (the reference data agent's 0.0, ``../shared/SPEC.md`` 3a) the actor
+loss per row becomes, as in contrastive_rl,
+
+    lambda * (-log pi(a_data | s, g)) + (1 - lambda) * (alpha * log pi(a~ | s, g) - q),
+
+with ``alpha = exp(log_alpha)`` held constant in it, and ``log_alpha`` is trained on
+``mean(log_alpha * stop_gradient(-log pi(a~) - target_entropy))``: the temperature rises while
+the policy's entropy is below the target. ``log_alpha`` lives in the actor's variables (an
+extra collection ``"entropy"`` the network never reads), so the GCRL/LAEO update, its one
+backward pass and the actor's Adam (an elementwise optimiser: the same as a separate Adam at
+the actor's learning rate) train it with no change to that update. ``log pi(a~)`` of the
+reparameterised sample is computed from its pre-tanh value (no clipping).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+
+from laeo_algo.agents.base import Batch, TrainState
+from laeo_algo.agents.gcrl import GCRLAgent, GCRLConfig
+from laeo_algo.agents.laeo import q_values
+
+
+@dataclass(frozen=True)
+class OnlineAgentConfig(GCRLConfig):
+    """:class:`GCRLConfig` plus ``target_entropy`` (``None``: no entropy term)."""
+
+    target_entropy: float | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
+            raise ValueError(f"target_entropy must be finite or None, got {self.target_entropy}")
+
+
+def tanh_gaussian_sample(
+    mean: jax.Array, std: jax.Array, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """A reparameterised sample ``tanh(u)``, ``u ~ N(mean, std)``, and its log-density
+    (summed over the last axis), computed from ``u`` with the stable
+    ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``."""
+    eps = jax.random.normal(key, mean.shape)
+    u = mean + std * eps
+    gauss = -0.5 * eps**2 - jnp.log(std) - 0.5 * jnp.log(2.0 * jnp.pi)
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.tanh(u), jnp.sum(gauss - log_det, axis=-1)
+
+
+class OnlineGCRLAgent(GCRLAgent):
+    """GCRL with the optional adaptive entropy term (see the module doc)."""
+
+    name: ClassVar[str] = "gcrl_online"
+    config_class: ClassVar[type[OnlineAgentConfig]] = OnlineAgentConfig
+    presets: ClassVar[dict[str, OnlineAgentConfig]] = {}
+    config: OnlineAgentConfig
+
+    def init(self, key: jax.Array) -> TrainState:
+        state = super().init(key)
+        if self.config.target_entropy is None:
+            return state
+        actor = {**state.params["actor"], "entropy": {"log_alpha": jnp.zeros((), jnp.float32)}}
+        return state.replace(
+            params={**state.params, "actor": actor},
+            opt_state={**state.opt_state, "actor": self.actor_opt.init(actor)},
+        )
+
+    def actor_loss(
+        self,
+        actor_params: Any,
+        critic_params: Any,
+        batch: Batch,
+        examples: jax.Array,
+        key: jax.Array,
+        h_obs: jax.Array | None = None,
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        cfg = self.config
+        if cfg.target_entropy is None:
+            return super().actor_loss(actor_params, critic_params, batch, examples, key, h_obs)
+        critic_params = jax.lax.stop_gradient(critic_params)
+        if h_obs is None:
+            h_obs = self.encode(critic_params, batch.obs)
+        obs, goal, actions, h_obs = self.actor_rows(batch, jax.lax.stop_gradient(h_obs))
+        dist = self.actor.apply(actor_params, jnp.concatenate([obs, goal], -1))
+        nll = -dist.log_prob(actions, cfg.log_prob_clip)
+        a_pi, log_pi = tanh_gaussian_sample(dist.mean, dist.std, key)
+        h_goal = jax.lax.stop_gradient(self.encode(critic_params, goal))
+        rows = jnp.arange(actions.shape[0])
+        q = q_values(self.critic, critic_params, h_obs, a_pi, h_goal, "jensen", rows)
+        log_alpha = actor_params["entropy"]["log_alpha"]
+        alpha = jnp.exp(jax.lax.stop_gradient(log_alpha))
+        actor = jnp.mean(cfg.bc_coef * nll + (1.0 - cfg.bc_coef) * (alpha * log_pi - q))
+        alpha_loss = jnp.mean(log_alpha * jax.lax.stop_gradient(-log_pi - cfg.target_entropy))
+        metrics = {
+            "actor_loss": actor,
+            "alpha_loss": alpha_loss,
+            "alpha": alpha,
+            "entropy": -jnp.mean(log_pi),
+            "bc_nll": jnp.mean(nll),
+            "q": jnp.mean(q),
+            "pi_std": jnp.mean(dist.std),
+        }
+        return actor + alpha_loss, metrics
