@@ -426,9 +426,9 @@ def test_cli_runs_a_short_online_run(tmp_path, capsys):
     code, _ = _run_cli([*argv, "--env-steps", "100", "--no-progress"], capsys)
     assert code == 0
     curve = json.loads((out / "curve.json").read_text())
-    assert curve["command"] == (
+    assert curve["commands"] == [
         f"laeo online LAEO/FetchReach-v0 --seed 3 --out {out} --preset small --env-steps 100"
-    )
+    ]
     # one round of the small preset's 4 actors is 200 env steps; evaluations at 0 and the end
     assert [p["env_steps"] for p in curve["points"]] == [0, 200]
     assert sorted(p.name for p in (out / "actors").iterdir()) == [

@@ -7,8 +7,9 @@
   finished episode goes into the :class:`~laeo_algo.online.buffer.EpisodeBuffer`;
 * the GCRL agent's update (:class:`laeo_algo.agents.gcrl.GCRLAgent`: LAEO's critic, NCE loss
   and hindsight sampler over the buffer, the (s, g) actor; the reference's ``random_goals``
-  form of the actor loss) at ``grad_steps_per_env_step`` gradient steps per env step once the
-  warm-up is stored;
+  form of the actor loss; optionally its adaptive entropy,
+  :class:`~laeo_algo.online.agent.OnlineGCRLAgent`) at ``grad_steps_per_env_step`` gradient
+  steps per env step once the warm-up is stored;
 * an evaluator every ``eval_every`` env steps: the actor is saved as an npz file
   (:mod:`laeo_data.policy_npz`), and that file's deterministic mode policy is evaluated with
   :func:`laeo_algo.evaluate.evaluate` (seeded resets from ``eval_seed``, pre-solved resets
@@ -234,7 +235,7 @@ class _Run:
         self.next_eval = 0
         self.curve: list[dict[str, Any]] = []
         self.last_metrics: dict[str, float] = {}
-        self.command: str | None = None
+        self.commands: list[str] = []  # the command line of every session of the run
         self.timing = {"actor_s": 0.0, "train_s": 0.0, "eval_s": 0.0, "wall_s": 0.0}
         self._prepare()
 
@@ -337,8 +338,8 @@ class _Run:
             "wall_s": round(self.timing["wall_s"], 3),
             "policy": str(path.relative_to(self.out)),
         }
-        meta = {"task": self.task, "seed": self.seed, **{k: point[k] for k in list(point)[:4]}}
-        meta["min_std"] = self.cfg.agent.min_std
+        meta = {"task": self.task, "seed": self.seed, "min_std": self.cfg.agent.min_std}
+        meta.update({k: point[k] for k in ("env_steps", "grad_steps", "success_rate", "stderr")})
         save_policy(
             path, kernels, biases, obs_mean=mean, obs_std=std, goal=self.goal, meta=meta, dtype=dt
         )
@@ -357,7 +358,7 @@ class _Run:
             "config": self.cfg.to_dict(),
             "goal": self.goal.tolist(),
             "eval_seed": self.cfg.eval_seed,
-            "command": self.command,
+            "commands": self.commands,
             "points": self.curve,
             "timing": {k: round(v, 3) for k, v in self.timing.items()},
         }
@@ -383,6 +384,7 @@ class _Run:
             "buffer": buffer_name,
             "curve": self.curve,
             "timing": self.timing,
+            "commands": self.commands,
         }
 
     def save(self) -> None:
@@ -419,6 +421,7 @@ class _Run:
             None if meta["obs_norm"] is None else ObsNormalizer.from_dict(meta["obs_norm"])
         )
         self.curve = list(meta["curve"])
+        self.commands = list(meta.get("commands", []))
         self.timing = {k: float(v) for k, v in meta["timing"].items()}
         self._prepare()
         return True
@@ -440,8 +443,8 @@ def train_online(
     ``config``: a preset name (``small``, ``paper``) or an :class:`OnlineConfig`;
     ``env_steps`` overrides its length. With ``resume`` (default) an existing checkpoint of the
     same task, seed and config (the length may differ) is continued; otherwise an existing
-    checkpoint is an error. ``command`` (the command line that started it) is recorded in
-    ``curve.json``. Returns an :class:`OnlineResult`; ``out`` holds ``curve.json``,
+    checkpoint is an error. ``command`` (the command line of this session) is appended to
+    ``curve.json``'s ``commands``. Returns an :class:`OnlineResult`; ``out`` holds ``curve.json``,
     ``actors/env*.npz`` (one per evaluation), ``checkpoint.msgpack`` and ``buffer-*.npz``.
     """
     from tqdm.auto import tqdm
@@ -452,11 +455,12 @@ def train_online(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     run = _Run(task, seed, out, cfg)
-    run.command = command
     try:
         if (out / "checkpoint.msgpack").exists() and not resume:
             raise RunError(f"{out}: already holds a checkpoint; pass resume=True or another out")
         run.restore()
+        if command is not None:
+            run.commands.append(command)
         bar = tqdm(
             total=cfg.env_steps,
             initial=min(run.env_steps, cfg.env_steps),
