@@ -475,16 +475,19 @@ def train_online(
                 run.evaluate_and_save()
             while run.env_steps < cfg.env_steps:
                 before = run.env_steps
-                run.round()
+                solved = run.round()
                 run.timing["wall_s"] = time.perf_counter() - start
                 if run.env_steps >= run.next_eval or run.env_steps >= cfg.env_steps:
                     run.evaluate_and_save()
-                bar.set_postfix(
-                    grad=run.grad_steps,
-                    success=f"{run.curve[-1]['success_rate']:.0%}",
-                    buffer=run.buffer.num_episodes,
-                    refresh=False,
-                )
+                acc = run.last_metrics.get("critic_acc")
+                postfix = {  # in this order (keyword arguments would be sorted)
+                    "grad": run.grad_steps,
+                    "eval": f"{run.curve[-1]['success_rate']:.0%}",
+                    "actors": f"{np.mean(solved):.0%}",
+                    "critic_acc": "-" if acc is None else f"{acc:.2f}",
+                    "buffer": run.buffer.num_episodes,
+                }
+                bar.set_postfix(postfix, refresh=False)
                 bar.update(min(run.env_steps, cfg.env_steps) - min(before, cfg.env_steps))
         return OnlineResult(out, run.env_steps, run.grad_steps, list(run.curve), dict(run.timing))
     finally:
