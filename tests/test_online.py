@@ -406,6 +406,9 @@ def _run_cli(argv, capsys) -> tuple[int, str]:
         (["online", "LAEO/FetchReach-v0", "--out", "{out}", "--env-steps", "0"], "--env-steps"),
         (["online", "LAEO/FetchReach-v0", "--out", "{file}"], "is a file"),
         (["online", "LAEO/FetchReach-v0"], "--out"),
+        (["online", "LAEO/FetchReach-v0", "--out", "{out}", "--set", "nope=1"], "no such field"),
+        (["online", "LAEO/FetchReach-v0", "--out", "{out}", "--set", "actor_lr=x"], "float"),
+        (["online", "LAEO/FetchReach-v0", "--out", "{out}", "--set", "num_envs=0"], "num_envs"),
     ],
 )
 def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys, argv, needle):
@@ -435,3 +438,14 @@ def test_cli_runs_a_short_online_run(tmp_path, capsys):
         "env000000000.npz",
         "env000000200.npz",
     ]
+
+
+def test_cli_set_reaches_the_online_config_and_its_agent():
+    from laeo_algo.online.cli import resolve_config
+
+    items = ["actor_lr=1e-5", "agent.critic_lr=1e-4", "min_std=0.1", "eval_every=1000"]
+    cfg = resolve_config("paper", [*items, "target_entropy=none"], env_steps=5000)
+    assert (cfg.env_steps, cfg.eval_every) == (5000, 1000)
+    assert (cfg.agent.actor_lr, cfg.agent.critic_lr, cfg.agent.min_std) == (1e-5, 1e-4, 0.1)
+    assert cfg.agent.target_entropy is None
+    assert cfg.agent.batch_size == PRESETS["paper"].agent.batch_size  # the rest: the preset's

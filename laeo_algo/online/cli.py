@@ -46,6 +46,15 @@ def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=None,
         help="total env steps, >= 1 (default: the preset's); a resumed run may extend it",
     )
+    o.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set a config field, type-checked (repeatable): a field of OnlineConfig (e.g. "
+        "grad_steps_per_env_step=0.5, eval_every=10000) or of its agent (e.g. actor_lr=1e-5, "
+        "min_std=0.1, target_entropy=none; agent.FIELD also works)",
+    )
     o.add_argument("--no-progress", action="store_true", help="no progress line")
     o.set_defaults(func=run_online)
 
@@ -83,10 +92,51 @@ def _check_out(out: Path) -> None:
         raise UsageError(f"--out {out} cannot be created ({err.strerror or err})") from None
 
 
+def resolve_config(preset: str, items: Sequence[str], env_steps: int | None = None) -> Any:
+    """The :class:`~laeo_algo.online.config.OnlineConfig` of ``--preset`` and ``--set`` items;
+    a bad item or value is a :class:`UsageError` (one line)."""
+    import dataclasses
+
+    from laeo_algo.config_cli import ConfigArgumentError, did_you_mean, parse_overrides
+    from laeo_algo.online.agent import OnlineAgentConfig
+    from laeo_algo.online.config import OnlineConfig, get_online_config
+
+    top_names = {f.name for f in dataclasses.fields(OnlineConfig)} - {"agent"}
+    agent_names = {f.name for f in dataclasses.fields(OnlineAgentConfig)}
+    top, agent = [], []
+    for item in items:
+        name = item.partition("=")[0].strip().replace("-", "_")
+        if name.startswith("agent."):
+            agent.append(item.strip()[len("agent.") :])
+        elif name in top_names:
+            top.append(item)
+        elif name in agent_names or "=" not in item:
+            agent.append(item)
+        else:
+            known = top_names | agent_names
+            raise UsageError(
+                f"--set {name}: no such field of the online config or its agent"
+                f"{did_you_mean(name, known)}; valid fields: {', '.join(sorted(known))}"
+            )
+    try:
+        changes: dict[str, Any] = parse_overrides(OnlineConfig, top)
+        agent_changes = parse_overrides(OnlineAgentConfig, agent)
+    except ConfigArgumentError as err:
+        raise UsageError(str(err)) from None
+    if env_steps is not None:
+        changes["env_steps"] = env_steps
+    try:
+        return get_online_config(preset).replace(**changes, agent=agent_changes)
+    except (TypeError, ValueError) as err:
+        given = " ".join(f"--set {i}" for i in items)
+        raise UsageError(f"--preset {preset} {given}".rstrip() + f": {one_line(err)}") from None
+
+
 def run_online(args: argparse.Namespace) -> None:
     """The ``online`` subcommand: check the arguments, train, print where the run is."""
     if args.preset not in PRESET_NAMES:
         raise UsageError(f"--preset {args.preset!r} is not an online preset; known: small, paper")
+    config = resolve_config(args.preset, args.set, args.env_steps)
     _check_task(args.task)
     out = Path(args.out)
     _check_out(out)
@@ -96,15 +146,15 @@ def run_online(args: argparse.Namespace) -> None:
     words += ["--preset", args.preset]
     if args.env_steps is not None:
         words += ["--env-steps", str(args.env_steps)]
-    command = shlex.join(words)
+    for item in args.set:
+        words += ["--set", item]
     result = train_online(
         args.task,
         seed=args.seed,
         out=out,
-        config=args.preset,
-        env_steps=args.env_steps,
+        config=config,
         progress=not args.no_progress,
-        command=command,
+        command=shlex.join(words),
     )
     c = result.costs()
     grad = (
