@@ -28,6 +28,7 @@ METHOD_NAMES = {
     "bc_success": "BC on the succeeding episodes (oracle flags)",
     "laeo_td": "LAEO, TD InfoNCE critic (beyond the paper)",
     "laeo_td_examples": "LAEO, TD InfoNCE critic with example goals (beyond the paper)",
+    "laeo_action_neg": "LAEO, swapped-action negatives (beyond the paper)",
     "cem": "CEM over the LAEO critic",
     "random": "random actions",
 }
@@ -184,6 +185,13 @@ def claims_table(payloads: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _claim_label(payload: dict[str, Any]) -> str:
+    """The claim's label: "Paper" for the paper's claims, "Rule" for a study's own (files
+    written before the field existed take it from the experiment's spec)."""
+    exp = EXPERIMENTS.get(payload["experiment"])
+    return payload.get("claim_label") or (exp.claim_label if exp else "Paper")
+
+
 def _planned_cells(payload: dict[str, Any]) -> set[tuple[str, str]] | None:
     """(row, method) of every run the payload's scale plans; ``None`` for a scale this code
     does not define."""
@@ -226,7 +234,7 @@ def experiment_table(
     lines = [
         f"### {payload['number']}. {payload['title']}",
         "",
-        f"Paper: {payload['claim']}",
+        f"{_claim_label(payload)}: {payload['claim']}",
         "",
         "| | " + " | ".join(METHOD_NAMES.get(m, m) for m in methods) + " |",
         "|---|" + "---|" * len(methods),

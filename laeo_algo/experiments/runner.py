@@ -297,6 +297,7 @@ def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) 
         "number": exp.number,
         "title": exp.title,
         "claim": exp.claim,
+        "claim_label": exp.claim_label,
         "methods": list(exp.methods),
         "rows": rows,
         "row_seeds": {row: len(seeds) for row, seeds in row_seeds.items()},

@@ -152,6 +152,8 @@ class Experiment:
     x_values: Callable[[Scale], dict[str, float]] = field(default=lambda s: {})
     # The claim point by point, from the table rows (in order) of a results file.
     comparisons: Callable[[list[str]], list[Comparison]] = field(default=lambda rows: [])
+    # What ``claim`` is: the paper's statement, or a study's own rule.
+    claim_label: str = "Paper"
 
 
 def _versus(rows: list[str], pairs: list[tuple[str, str]]) -> list[Comparison]:
@@ -473,12 +475,13 @@ EXPERIMENTS: dict[str, Experiment] = {
             "low_quality_data",
             8,
             "Beyond the paper: LAEO's critic variants on low-quality data",
-            "Rule for the default of fit and the presets, fixed before the runs: the variant "
+            "The default of fit and the presets, fixed before the runs, is the variant "
             "best on the hard rows that is never below the paper's LAEO by more than 2 s.e. of "
             "the difference on a medium row; if none qualifies, the paper's LAEO stays.",
             STUDY_METHODS,
             _study_cells,
             comparisons=_study_comparisons,
+            claim_label="Rule",
         ),
     ]
 }
