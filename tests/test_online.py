@@ -449,3 +449,18 @@ def test_cli_set_reaches_the_online_config_and_its_agent():
     assert (cfg.agent.actor_lr, cfg.agent.critic_lr, cfg.agent.min_std) == (1e-5, 1e-4, 0.1)
     assert cfg.agent.target_entropy is None
     assert cfg.agent.batch_size == PRESETS["paper"].agent.batch_size  # the rest: the preset's
+
+
+def test_online_help_imports_no_jax():
+    code = (
+        "import runpy, sys\n"
+        "sys.argv = ['laeo', 'online', '--help']\n"
+        "try:\n"
+        "    runpy.run_module('laeo_algo.cli', run_name='__main__')\n"
+        "except SystemExit as e:\n"
+        "    assert e.code == 0, e.code\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'flax', 'optax')))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "usage: laeo online" in done.stdout and done.stdout.strip().endswith("[]")

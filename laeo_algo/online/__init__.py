@@ -15,6 +15,7 @@ from typing import Any
 #: Lazily loaded public name -> the module that defines it.
 _LAZY: dict[str, str] = {
     "EpisodeBuffer": "laeo_algo.online.buffer",
+    **dict.fromkeys(("OnlineAgentConfig", "OnlineGCRLAgent"), "laeo_algo.online.agent"),
     **dict.fromkeys(("PRESETS", "OnlineConfig", "get_online_config"), "laeo_algo.online.config"),
     **dict.fromkeys(("OnlineResult", "goal_state", "train_online"), "laeo_algo.online.trainer"),
 }
@@ -24,7 +25,9 @@ __all__ = sorted(_LAZY)
 
 def _load(module: str) -> Any:
     # Plain import statements (no importlib), so the import graph stays visible to tools.
-    if module == "laeo_algo.online.buffer":
+    if module == "laeo_algo.online.agent":
+        import laeo_algo.online.agent as m
+    elif module == "laeo_algo.online.buffer":
         import laeo_algo.online.buffer as m
     elif module == "laeo_algo.online.config":
         import laeo_algo.online.config as m
