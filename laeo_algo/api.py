@@ -176,6 +176,16 @@ def _estimate_seconds(
     return (time.perf_counter() - t0) * total / steps_per_call
 
 
+def _current_form(method: str, config: Any) -> Any:
+    """A checkpoint's stored config as this version writes it: fields added since then take
+    their defaults (which keep the old behaviour), so an older run still resumes. A config
+    this version cannot read is returned as it was (and then differs)."""
+    try:
+        return json.loads(json.dumps(config_to_dict(config_from_meta(method, config))))
+    except (TypeError, ValueError, KeyError):
+        return config
+
+
 def _format_duration(seconds: float) -> str:
     if seconds < 120:
         return f"{seconds:.0f} s"
@@ -299,6 +309,7 @@ def fit(
     ckpt = checkpoint_path(checkpoint_dir) if checkpoint_dir is not None else None
     if ckpt is not None and resume and ckpt.exists():
         old_meta, raw = read_checkpoint(ckpt)
+        old_meta = {**old_meta, "config": _current_form(method, old_meta.get("config"))}
         for key in ("agent", "config", "spec", "seed", "num_success_examples", "obs_norm"):
             if old_meta.get(key) != meta[key]:
                 raise RunError(

@@ -292,3 +292,51 @@ def test_action_negatives_add_swapped_action_logits_labelled_zero() -> None:
         get_config("small", action_negative_weight=1.0, critic_variant="td_infonce")
     with pytest.raises(ValueError, match=">= 0"):
         get_config("small", action_negative_weight=-1.0)
+
+
+@pytest.mark.slow
+def test_a_checkpoint_from_before_the_variant_fields_still_resumes(tmp_path) -> None:
+    """Config fields added later (critic_variant, action_negative_weight, ...) take their
+    defaults when an older checkpoint is resumed, so the run continues bit for bit."""
+    from algo_helpers import point_dataset, tiny
+
+    import laeo_algo
+
+    ds = point_dataset(seed=1, episodes=30, horizon=10, n_examples=5)
+    cfg = tiny("laeo")
+
+    def run(steps, **kw):
+        return laeo_algo.fit(ds, cfg, steps=steps, seed=1, eval_every=0, progress=False, **kw)
+
+    full = run(40)
+    run(20, checkpoint_dir=tmp_path, checkpoint_every=20)
+    old = laeo_algo.load_agent(tmp_path)
+    new_fields = (
+        "critic_variant",
+        "target_tau",
+        "td_logsumexp_penalty",
+        "td_example_goals",
+        "action_negative_weight",
+    )
+    for f in new_fields:
+        old.meta["config"].pop(f)
+    old.save(tmp_path / "checkpoint.msgpack")
+    resumed = run(40, checkpoint_dir=tmp_path, checkpoint_every=20)
+    assert resumed.step == 40
+    for a, b in zip(
+        jax.tree_util.tree_leaves(jax.device_get(full.state.params)),
+        jax.tree_util.tree_leaves(jax.device_get(resumed.state.params)),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+    # A config that really differs is still refused.
+    with pytest.raises(laeo_algo.RunError, match="config differs"):
+        laeo_algo.fit(
+            ds,
+            cfg.replace(critic_lr=1e-5),
+            steps=60,
+            seed=1,
+            eval_every=0,
+            progress=False,
+            checkpoint_dir=tmp_path,
+        )
