@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -56,7 +57,7 @@ def test_train_default_on_a_cpu_is_the_small_preset(toy, tmp_path, capsys, monke
     status, out, _err = run(algo_cli.main, ["train", str(toy), "--show-config"], capsys)
     assert status == 0
     assert "preset small (the default: JAX runs on the CPU" in out
-    assert f"critic_hidden{' ' * 8}= (256, 256)" in out
+    assert re.search(r"^  critic_hidden +=  ?\(256, 256\)$", out, re.M), out
     # The run itself gets the small config and says why, before any training step.
     seen: dict = {}
     monkeypatch.setattr(api, "fit", _fake_fit(seen))
@@ -79,7 +80,7 @@ def test_train_default_on_an_accelerator_is_the_paper_preset(toy, capsys, monkey
     status, out, _err = run(algo_cli.main, ["train", str(toy), "--show-config"], capsys)
     assert status == 0
     assert "preset paper (the default: JAX runs on gpu; --preset small to change it)" in out
-    assert f"critic_hidden{' ' * 8}= (1024, 1024)" in out
+    assert re.search(r"^  critic_hidden +=  ?\(1024, 1024\)$", out, re.M), out
 
 
 @pytest.mark.slow
@@ -114,7 +115,7 @@ def test_set_reaches_every_field_typed(toy, capsys):
 @pytest.mark.parametrize(
     ("extra", "needles"),
     [
-        (["--set", "critic_lrr=1e-4"], ["no field 'critic_lrr'", "did you mean 'critic_lr'?", "valid fields: actor_hidden"]),
+        (["--set", "critic_lrr=1e-4"], ["no field 'critic_lrr'", "did you mean 'critic_lr'?", "valid fields: ", "actor_hidden, "]),
         (["--set", "steps=many"], ["--set steps=many", "expected int", "--set steps=256"]),
         (["--set", "critic_lr=fast"], ["--set critic_lr=fast", "expected float"]),
         (["--set", "actor_variant=jensn"], ["expected one of 'jensen', 'logsumexp'"]),
