@@ -338,8 +338,8 @@ STUDY_TASKS = [
     ("SawyerWindowOpen", "sawyer_window_open_medium", None),
     ("SawyerDrawerClose", "sawyer_drawer_close_medium", None),
 ]
-# laeo_td_examples (VARIANTS) is an option the study does not run: its TD cost (2.5x the paper's
-# critic per step here) did not fit beside laeo_td in this machine's budget.
+# laeo_td_examples (VARIANTS) is an option the study does not run: a TD run costs 1.4 diagnosed
+# paper runs here, and a second TD variant did not fit this machine's budget.
 STUDY_VARIANTS = ("laeo_td", "laeo_action_neg")
 STUDY_METHODS = ("laeo", *STUDY_VARIANTS, "oril", "bc_success")
 #: Rows whose LAEO runs record the critic diagnostics along the curve (a hard set and its
@@ -366,7 +366,7 @@ def _study_cells(scale: Scale) -> list[Cell]:
     ]
     order = {label: i for i, (label, _, _) in enumerate(STUDY_TASKS)}
     # Row by row: the paper's LAEO, bc_success and ORIL (cheap or shared), then the variants,
-    # cheapest first; the TD critic's runs (2.5x a paper run here) come after every row's.
+    # cheapest first; the TD critic's runs (the costliest) come after every row's.
     rank = {m: i for i, m in enumerate(("laeo", "bc_success", "oril", *reversed(STUDY_VARIANTS)))}
     return sorted(
         cells + variants,
