@@ -51,7 +51,7 @@ class GCRLConfig(LAEOConfig):
     """
 
     goal_average: GoalAverage = "policy"
-    # The reference's ``random_goals`` (contrastive_rl, SPEC 3a): 0.0 (default) trains the actor
+    # The reference's ``random_goals`` (contrastive_rl; docs/online.md): 0.0 (default) trains the actor
     # on each row's hindsight goal only; 0.5 computes the actor loss twice, once with the
     # hindsight goals and once with the batch's goals rolled by one row
     # (``jnp.roll(goal, 1, axis=0)``: another episode's future), the BC actions repeated; 1.0

@@ -1,7 +1,7 @@
 """The online agent: GCRL (:mod:`laeo_algo.agents.gcrl`) plus the reference's adaptive entropy.
 
 With ``target_entropy=None`` (the default) this is :class:`~laeo_algo.agents.gcrl.GCRLAgent`
-unchanged. With a target (the reference data agent's 0.0, ``../shared/SPEC.md`` 3a) the actor
+unchanged. With a target (the reference data agent's 0.0, docs/online.md) the actor
 loss per row becomes, as in contrastive_rl,
 
     lambda * (-log pi(a_data | s, g)) + (1 - lambda) * (alpha * log pi(a~ | s, g) - q),

@@ -1,6 +1,6 @@
 """The online trainer's config: a frozen dataclass around the GCRL agent's config, and presets.
 
-``paper``: the reference data agent's settings (``../shared/SPEC.md`` 3a: contrastive_rl's
+``paper``: the reference data agent's settings (docs/online.md, "Config and presets": contrastive_rl's
 ``ContrastiveConfig`` defaults, batch 256, lr 3e-4, representation 64, MLPs 256-256, discount
 0.99, ``random_goals = 0.5``, 4 actors, 1M env steps), except where this code has no
 counterpart (docs/online.md, "Deviations"). ``small``: the same agent, sized so that a run fits
