@@ -160,7 +160,7 @@ def critic_diagnostics(
 
     def q_term(actor_params: Any) -> jax.Array:
         a_pi = impl.actor.apply(actor_params, s_b).sample(key)
-        return (1.0 - cfg.bc_coef) * -jnp.mean(_rowwise_q(impl, params, s_b, a_pi, ex[ex_idx]))
+        return (1.0 - cfg.bc_coef) * -jnp.mean(impl.score(params, s_b, a_pi, ex[ex_idx]))
 
     def bc_term(actor_params: Any) -> jax.Array:
         dist = impl.actor.apply(actor_params, s_b)
@@ -201,13 +201,6 @@ def critic_diagnostics(
         "first_steps": first_steps,
     }
     return out
-
-
-def _rowwise_q(
-    impl: Any, params: Any, obs: jax.Array, actions: jax.Array, examples: jax.Array
-) -> jax.Array:
-    """min over heads of f(s_i, a_i, s*_i), row by row."""
-    return jnp.min(impl.critic.apply(params["critic"], obs, actions, examples), axis=0)
 
 
 __all__ = ["EPISODE_PARTS", "critic_diagnostics", "roc_auc"]
