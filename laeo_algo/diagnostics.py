@@ -24,6 +24,7 @@ only to group the numbers, never by training.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -52,6 +53,7 @@ def roc_auc(scores: Any, labels: Any) -> float | None:
     return float((ranks[y].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
+@functools.lru_cache(maxsize=8)  # one jitted program per agent, not per call
 def _q_fn(impl: Any) -> Any:
     """jitted q(params, obs (N, d), actions (N, a), examples (K, d)) -> (N,) as described above."""
     from laeo_algo.networks import ContrastiveCritic
