@@ -25,7 +25,7 @@ from laeo_algo.agents.base import (
 )
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
 from laeo_algo.errors import RunError
-from laeo_algo.evaluate import EvalResult, evaluate
+from laeo_algo.evaluate import EVAL_SEED, EvalResult, evaluate
 from laeo_algo.metrics import METRICS_FILE, MetricsStream
 from laeo_algo.normalization import ObsNormalizer
 from laeo_algo.registry import agent_class, config_from_meta, get_config
@@ -204,7 +204,7 @@ def fit(
     num_success_examples: int | None = None,
     eval_every: int = 10_000,
     eval_episodes: int = 10,
-    eval_seed: int = 10_000,
+    eval_seed: int = EVAL_SEED,
     eval_env: Any = None,
     on_eval: Callable[[Agent], dict[str, Any]] | None = None,
     checkpoint_dir: str | os.PathLike[str] | None = None,

@@ -23,6 +23,7 @@ from typing import Any
 
 from laeo_algo.errors import LaeoAlgoError
 from laeo_data.cli_common import UsageError, int_at_least, one_line, run_command
+from laeo_data.eval_protocol import EVAL_SEED
 
 
 def _check_writable_dir(path: Path, what: str) -> None:
@@ -432,7 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--env", default=None, help="gymnasium id (default: the one recorded at training)"
     )
     e.add_argument("--episodes", type=positive, default=50)
-    e.add_argument("--seed", type=int, default=10_000)
+    e.add_argument("--seed", type=int, default=EVAL_SEED)
     e.add_argument("--json", default=None, help="also write the result as JSON here")
     e.add_argument(
         "--video",

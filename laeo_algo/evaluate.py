@@ -6,8 +6,8 @@ the policy did nothing for) and the next reset seed is taken in order; the resul
 rate with the episodes, the reset seeds it was measured on and the seeds it skipped.
 
 Reset seeds. Evaluation uses small consecutive seeds (the default first seed of training-time and
-experiment evaluation is :data:`EVAL_SEED` = 10,000). Dataset episodes are reset with 32-bit
-seeds drawn from ``SeedSequence([recipe_seed, episode])``; a test checks that no named dataset
+experiment evaluation is :data:`laeo_data.eval_protocol.EVAL_SEED`). Dataset episodes are reset
+with 32-bit seeds drawn from ``SeedSequence([recipe_seed, episode])``; a test checks that no named dataset
 uses a seed in ``[EVAL_SEED, EVAL_SEED + EVAL_SEED_SPAN)``.
 
 An env may declare the reset options it is evaluated with in an ``evaluation_reset_options``
@@ -24,12 +24,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-#: First reset seed of evaluation in training (``fit(eval_seed=)``), experiments and quickstart.
-EVAL_SEED = 10_000
-#: Width of the seed range reserved for evaluation: no named dataset resets an episode with a
-#: seed in ``[EVAL_SEED, EVAL_SEED + EVAL_SEED_SPAN)`` (the first dataset seed above 10,000 is
-#: 12,797, an episode of the FetchPush stream).
-EVAL_SEED_SPAN = 2_500
+# The protocol's constants live in laeo_data.eval_protocol; re-exported here for callers.
+from laeo_data.eval_protocol import EVAL_SEED, EVAL_SEED_SPAN, SKIP_SOLVED  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -112,7 +108,7 @@ def evaluate(
     seed: int = EVAL_SEED,
     *,
     max_steps: int | None = None,
-    skip_solved: bool = True,
+    skip_solved: bool = SKIP_SOLVED,
     reset_options: dict[str, Any] | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes, resetting with seeds ``seed, seed+1, ...``.

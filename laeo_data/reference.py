@@ -4,7 +4,7 @@ Every named dataset's recipe file records, under ``reference_scores``, the succe
 uniformly random policy and of the noise-free scripted expert, measured in the dataset's env
 (an image set's image env) with the learners' evaluation protocol
 (:func:`laeo_algo.evaluate.evaluate`: an episode succeeds if ``info["is_success"]`` holds after
-any action; reset seeds ``10000, 10001, ...``). ``benchmarks/reference_scores.py`` measures them
+any action; reset seeds from ``laeo_data.eval_protocol.EVAL_SEED`` on). ``benchmarks/reference_scores.py`` measures them
 (with :func:`laeo_algo.reference.measure`) and
 records them; nothing here is typed in.
 
@@ -17,11 +17,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from laeo_data import recipes
+from laeo_data import eval_protocol, recipes
 
-#: The learners' evaluation protocol: first reset seed and episodes (at least 50).
-EVAL_SEED = 10_000
-EVAL_EPISODES = 100
+#: The learners' evaluation protocol (laeo_data.eval_protocol): first reset seed, episodes.
+EVAL_SEED = eval_protocol.EVAL_SEED
+EVAL_EPISODES = eval_protocol.REFERENCE_EPISODES
 
 
 @dataclass(frozen=True)

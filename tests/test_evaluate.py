@@ -92,6 +92,7 @@ def test_evaluation_seeds_are_disjoint_from_every_dataset_reset_seed() -> None:
     through their source stream) resets an episode with a seed of the evaluation range."""
     from laeo_data import recipes
     from laeo_data.collect import episode_streams
+    from laeo_data.rollout import EXPERT_SEED_OFFSET
 
     streams: dict[int, int] = {}  # recipe seed -> episodes drawn from its stream
     for name in recipes.known_names():
@@ -103,7 +104,7 @@ def test_evaluation_seeds_are_disjoint_from_every_dataset_reset_seed() -> None:
             continue
         streams[r.seed] = max(streams.get(r.seed, 0), r.episodes)
         if r.success_examples.source == "expert":
-            k = r.seed + recipes.EXPERT_SEED_OFFSET
+            k = r.seed + EXPERT_SEED_OFFSET
             streams[k] = max(streams.get(k, 0), r.success_examples.pool)
     lo, hi = EVAL_SEED, EVAL_SEED + EVAL_SEED_SPAN
     hits = [
@@ -114,3 +115,39 @@ def test_evaluation_seeds_are_disjoint_from_every_dataset_reset_seed() -> None:
     ]
     assert sum(streams.values()) > 300_000
     assert not hits, f"dataset reset seeds inside the evaluation range [{lo}, {hi}): {hits}"
+
+
+def test_the_evaluation_protocol_has_one_home():
+    """No package module but laeo_data/eval_protocol.py types the first evaluation seed or
+    defines EVAL_SEED itself (docs/architecture.md: one home for the protocol)."""
+    import ast
+    import re
+    from pathlib import Path
+
+    from laeo_data import eval_protocol
+
+    root = Path(__file__).resolve().parents[1]
+    home = root / "laeo_data" / "eval_protocol.py"
+    literal = re.compile(r"(?<![\w.])10_?000(?![\w.])")
+    found = []
+    for package in ("laeo_data", "laeo_algo"):
+        for path in sorted((root / package).rglob("*.py")):
+            if path == home:
+                continue
+            text = path.read_text()
+            for no, line in enumerate(text.splitlines(), 1):
+                code = line.split("#", 1)[0]
+                if literal.search(code) and "seed" in code.lower():
+                    found.append(f"{path.relative_to(root)}:{no}: {line.strip()}")
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, ast.Assign | ast.AnnAssign):
+                    targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                    for t in targets:
+                        value = node.value
+                        typed = isinstance(value, ast.Constant)
+                        if isinstance(t, ast.Name) and t.id == "EVAL_SEED" and typed:
+                            found.append(f"{path.relative_to(root)}:{node.lineno}: EVAL_SEED =")
+    assert not found, "evaluation seeds typed outside laeo_data/eval_protocol.py:\n" + "\n".join(
+        found
+    )
+    assert EVAL_SEED == eval_protocol.EVAL_SEED and EVAL_SEED_SPAN == eval_protocol.EVAL_SEED_SPAN

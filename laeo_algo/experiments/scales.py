@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from laeo_algo.cem_config import CEMConfig
+from laeo_data.eval_protocol import EVAL_SEED
 from laeo_data.recipes import get_recipe
 
 
@@ -86,7 +87,7 @@ SCALES: dict[str, Scale] = {
         state_steps=100,  # two jitted calls of 50 steps: the curve's two points
         image_steps=100,
         eval_episodes=1,
-        eval_seed=10_000,
+        eval_seed=EVAL_SEED,
         num_examples=(1,),
         cem=CEMConfig(iterations=2, population=64, elites=8),
         cem_episodes=1,
@@ -104,7 +105,7 @@ SCALES: dict[str, Scale] = {
         state_steps=20_000,
         image_steps=5_000,
         eval_episodes=50,
-        eval_seed=10_000,
+        eval_seed=EVAL_SEED,
         num_examples=(1,),
         cem=CEMConfig(iterations=5, population=1_000, elites=200),
         cem_episodes=10,
@@ -139,7 +140,7 @@ SCALES: dict[str, Scale] = {
         state_steps=500_000,
         image_steps=500_000,
         eval_episodes=100,
-        eval_seed=10_000,
+        eval_seed=EVAL_SEED,
         num_examples=(1, 10, 50, 100, 200),
         cem=CEMConfig(),
         cem_episodes=20,
