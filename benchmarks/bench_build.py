@@ -37,6 +37,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from laeo_data import build as builder
 from laeo_data import collect, recipes
 from laeo_data.envs import scripted_expert
 from laeo_data.envs.rendering import camera_preset
@@ -150,13 +151,13 @@ def timed_build(recipe, backend: str, workers: int) -> tuple[float, float]:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
             try:
                 wall, cpu = time.perf_counter(), cpu_seconds()
-                recipes.build(recipe, backend="ray", **kwargs)
+                builder.build(recipe, backend="ray", **kwargs)
                 # Ray's workers are not this process's children: their CPU is not counted.
                 return time.perf_counter() - wall, float("nan")
             finally:
                 ray.shutdown()
         wall, cpu = time.perf_counter(), cpu_seconds()
-        recipes.build(recipe, workers=workers, **kwargs)
+        builder.build(recipe, workers=workers, **kwargs)
         return time.perf_counter() - wall, cpu_seconds() - cpu
 
 

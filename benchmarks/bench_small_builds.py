@@ -15,6 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from laeo_data import build as builder
 from laeo_data import recipes
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -31,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
         if not recipe.name.endswith(recipes.SMALL_SUFFIX):
             continue
         started = time.perf_counter()
-        recipes.build(f"{recipe.name}-v{recipe.version}", root=root, progress=False)
+        builder.build(f"{recipe.name}-v{recipe.version}", root=root, progress=False)
         rows.append(
             {
                 "name": f"{recipe.name}-v{recipe.version}",

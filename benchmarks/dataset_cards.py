@@ -20,14 +20,14 @@ import sys
 from pathlib import Path
 
 import laeo_data
-from laeo_data import recipes
+from laeo_data import paths, recipes
 
 RESULTS = Path(__file__).parent / "results" / "dataset_cards.json"
 
 
 def card(name: str) -> dict:
     recipe = recipes.get_recipe(name)
-    path = recipes.data_root() / recipe.file_name
+    path = paths.data_dir() / recipe.file_name
     ds = laeo_data.load(path, quiet=True)
     splits = (ds.train, ds.val)
     raw = sum(
@@ -118,7 +118,7 @@ def main() -> None:
     names = sys.argv[1:] or [
         n
         for n in recipes.known_names()
-        if (recipes.data_root() / recipes.get_recipe(n).file_name).exists()
+        if (paths.data_dir() / recipes.get_recipe(n).file_name).exists()
     ]
     rows = [card(n) for n in names]
     print(

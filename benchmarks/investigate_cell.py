@@ -79,10 +79,10 @@ def run(args: argparse.Namespace) -> None:
     from laeo_algo.experiments.runner import learning_curve
     from laeo_algo.experiments.specs import SCALES
     from laeo_algo.registry import get_config
-    from laeo_data import recipes
+    from laeo_data import build as builder
 
     scale = SCALES["cpu"]
-    dataset = laeo_data.load(recipes.build(args.dataset), quiet=True)
+    dataset = laeo_data.load(builder.build(args.dataset), quiet=True)
     sha = dataset.metadata["content_sha256"]
     settings = dict(args.set)
     steps = args.steps or scale.steps_for(args.dataset)

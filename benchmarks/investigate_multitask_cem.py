@@ -44,11 +44,11 @@ def run(args: argparse.Namespace) -> None:
     from laeo_algo.evaluate import make_env
     from laeo_algo.experiments.specs import SCALES
     from laeo_algo.registry import get_config
-    from laeo_data import recipes
+    from laeo_data import build as builder
 
     scale = SCALES["cpu"]
     cems = {"cpu": scale.cem, "paper": CEMConfig()}
-    dataset = laeo_data.load(recipes.build("sawyer_drawer_random_x_medium"), quiet=True)
+    dataset = laeo_data.load(builder.build("sawyer_drawer_random_x_medium"), quiet=True)
     sha = dataset.metadata["content_sha256"]
     done = {_key(r) for r in read_records(args.out)}
     cfg = get_config(scale.preset, method="laeo", compute_dtype=scale.compute_dtype)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> None:
         print(f"critic seed {seed}: {time.perf_counter() - started:.0f} s", flush=True)
         for task in args.tasks:
             pool = laeo_data.load(
-                recipes.build(f"sawyer_drawer_multitask_{task}"), quiet=True
+                builder.build(f"sawyer_drawer_multitask_{task}"), quiet=True
             ).success_examples.observations
             for cem in args.cem:
                 for example in range(seed, seed + args.examples):
@@ -107,10 +107,10 @@ def run(args: argparse.Namespace) -> None:
 def coverage() -> str:
     """How much of each multitask target the RandomX training data visits."""
     import laeo_data
-    from laeo_data import recipes
+    from laeo_data import build as builder
     from laeo_data.envs.sawyer.tasks import MULTITASK_TASKS
 
-    train = laeo_data.load(recipes.build("sawyer_drawer_random_x_medium"), quiet=True).train
+    train = laeo_data.load(builder.build("sawyer_drawer_random_x_medium"), quiet=True).train
     obs = np.asarray(train.observations)  # [tcp xyz, drawer x, drawer y]
     episode = np.repeat(np.arange(train.num_episodes), np.asarray(train.lengths) + 1)
     same = np.diff(episode) == 0

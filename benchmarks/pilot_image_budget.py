@@ -164,9 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     from laeo_algo.parallel import run_parallel
-    from laeo_data import recipes
+    from laeo_data import build as builder
 
-    path = str(recipes.build(args.dataset))
+    path = str(builder.build(args.dataset))
     points = tuple(sorted(args.points))
     tasks = [
         (path, m, s, points, args.episodes, args.compute_dtype, args.work_dir, str(args.out))

@@ -90,4 +90,39 @@ def plot_runs(
     return path
 
 
-__all__ = ["load_runs", "plot_runs"]
+def plot_online_curve(doc: dict[str, Any], out: str | os.PathLike[str], title: str) -> Path:
+    """Draw an online run's evaluator success over env steps (``curve.json``'s ``points``,
+    with the binomial s.e. as a band; ``trainer_points`` of a shipped run as a dashed line) to
+    the PNG ``out``."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise RunError("plotting needs matplotlib; pip install 'laeo[plots]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.2), constrained_layout=True)
+    series = [("shipped actors", doc["points"], "-")]
+    if doc.get("trainer_points"):
+        series.append(("trainer (float32)", doc["trainer_points"], "--"))
+    for label, points, style in series:
+        steps = [p["env_steps"] for p in points]
+        rate = [100 * p["success_rate"] for p in points]
+        (line,) = ax.plot(steps, rate, style, marker="o", ms=3, label=label)
+        if style == "-":
+            se = [100 * p["stderr"] for p in points]
+            low = [a - b for a, b in zip(rate, se, strict=True)]
+            high = [a + b for a, b in zip(rate, se, strict=True)]
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.15)
+    episodes = doc["points"][0]["episodes"]
+    ax.set(xlabel="env steps", ylabel=f"success (%, {episodes} episodes)", title=title)
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    path = Path(out)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+__all__ = ["load_runs", "plot_online_curve", "plot_runs"]

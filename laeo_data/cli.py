@@ -38,9 +38,9 @@ def _size(n_bytes: int) -> str:
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from laeo_data import recipes
+    from laeo_data import paths, recipes
 
-    root = recipes.data_root()
+    root = paths.data_dir()
     print(f"data root: {root}  (set LAEO_DATA_DIR to change it)")
     rows = []
     for name in recipes.known_names():
@@ -79,6 +79,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
+    from laeo_data import build as builder
     from laeo_data import recipes
 
     known = set(recipes.known_names())
@@ -91,7 +92,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
             f"{did_you_mean(unknown[0], known)}; `laeo-data list` shows the {len(known)} names"
         )
     for name in args.names:
-        path = recipes.build(
+        path = builder.build(
             name,
             workers=args.workers,
             force=args.force,
@@ -104,6 +105,50 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_collect(args: argparse.Namespace) -> int:
+    """Roll out a user's own npz actors into a dataset file (a recipe of kind ``collect`` with
+    a ``policy`` behaviour, built by the same code as the named datasets)."""
+    from laeo_data import build as builder
+    from laeo_data import envs, recipes
+
+    if args.env not in envs.ENV_IDS:
+        raise UsageError(f"unknown env {args.env!r}; state envs: {', '.join(envs.ENV_IDS)}")
+    name = args.name or Path(args.policy[0]).stem
+    behaviour: dict[str, Any] = {"kind": "policy", "files": list(args.policy)}
+    for key in ("gaussian_std", "random_action_prob", "noise_correlation"):
+        value = getattr(args, key)
+        if value is not None:
+            behaviour[key] = list(value)
+    raw = {
+        "name": name,
+        "version": 1,
+        "kind": "collect",
+        "env_id": args.env,
+        "description": f"rollouts of {', '.join(args.policy)} (laeo-data collect)",
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "behaviour": behaviour,
+        "success_examples": {"source": args.success_examples, "pool": args.pool},
+    }
+    try:
+        recipe = recipes.parse_recipe(raw, "laeo-data collect")
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    try:
+        path = builder.build(
+            recipe, root=args.out, workers=args.workers, force=args.force, check_band=False
+        )
+    except RuntimeError as err:
+        if "no successful state" in str(err):
+            raise RuntimeError(
+                f"{err}: the actors never succeeded, so the data hold no success example; "
+                "pass --success-examples expert (scripted-expert rollouts) instead"
+            ) from None
+        raise
+    print(f"{name}: {path}")
+    return 0
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     from laeo_data import hub, paths, recipes
 
@@ -113,7 +158,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
             recipe = recipes.get_recipe(args.name)
         except KeyError:
             recipe = None  # a dataset without a recipe: only the file can tell
-    if recipe is not None and not (recipes.data_root() / recipe.file_name).exists():
+    if recipe is not None and not (paths.data_dir() / recipe.file_name).exists():
         _print_recipe(recipes, recipe)  # not built yet: what the recipe says
         _print_reference_scores(args.name)
         if args.json:
@@ -129,6 +174,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _print_recipe(recipes: Any, recipe: Any) -> None:
     """What ``info`` says of a dataset that is not built yet: its recipe."""
+    from laeo_data import paths
+
     band = recipe.success_band
     episodes = _recipe_episodes(recipes, recipe)
     print(
@@ -136,7 +183,7 @@ def _print_recipe(recipes: Any, recipe: Any) -> None:
         f"{recipe.env_kwargs or ''}".rstrip()
     )
     print(
-        f"  not built yet (in {recipes.data_root()}); `laeo-data build {recipe.name}` builds it, "
+        f"  not built yet (in {paths.data_dir()}); `laeo-data build {recipe.name}` builds it, "
         "or laeo_data.load() on first use"
     )
     if recipe.description:
@@ -371,6 +418,47 @@ def build_parser() -> argparse.ArgumentParser:
         help="Ray cluster address (e.g. ray://head:10001 or auto); default: start Ray locally",
     )
     build.set_defaults(func=_cmd_build)
+
+    coll = add(
+        "collect",
+        help="roll out your own npz actors (laeo online's actors/*.npz) into a dataset file",
+    )
+    coll.add_argument(
+        "--policy",
+        action="append",
+        required=True,
+        metavar="PATH",
+        help="an npz actor (repeatable: each episode rolls out one of them, equal shares)",
+    )
+    coll.add_argument("--env", required=True, help="the state env id, e.g. LAEO/FetchPush-v0")
+    coll.add_argument("--episodes", type=int_at_least(2), default=100, help="episodes (100)")
+    coll.add_argument("--seed", type=int, default=0, help="seed of the reset/noise stream (0)")
+    coll.add_argument(
+        "--out", required=True, help="folder for the file (NAME-v1.h5) and its build shards"
+    )
+    coll.add_argument("--name", default=None, help="dataset name (default: the first file's stem)")
+    for flag in ("gaussian-std", "random-action-prob", "noise-correlation"):
+        coll.add_argument(
+            f"--{flag}",
+            type=float,
+            nargs=2,
+            metavar=("LOW", "HIGH"),
+            default=None,
+            help=f"per-episode {flag.replace('-', ' ')} drawn uniformly from [LOW, HIGH] (0 0)",
+        )
+    coll.add_argument(
+        "--success-examples",
+        choices=["dataset", "expert"],
+        default="dataset",
+        help="success examples: successful states of the train split (default) or "
+        "scripted-expert rollouts",
+    )
+    coll.add_argument("--pool", type=int_at_least(1), default=500, help="success examples kept")
+    coll.add_argument(
+        "--workers", type=int_at_least(1), default=None, help="worker processes (all cores)"
+    )
+    coll.add_argument("--force", action="store_true", help="rebuild even if the file exists")
+    coll.set_defaults(func=_cmd_collect)
 
     info = add("info", help="summary of a dataset (its recipe before it is built) and its scores")
     info.add_argument("name")

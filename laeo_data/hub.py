@@ -1,7 +1,7 @@
 """Datasets by name: resolve names, paths and versions, build on first use, load.
 
 The hub stands above the recipes: ``laeo_data.load("fetch_push")`` finds the latest version
-that has a recipe, builds it the first time (:func:`laeo_data.recipes.build`) and reads it with
+that has a recipe, builds it the first time (:func:`laeo_data.build.build`) and reads it with
 :func:`laeo_data.format.load_dataset_file`. A name without a recipe (a dataset the user wrote
 into ``$LAEO_DATA_DIR``) resolves to its latest local file. The file format itself knows
 nothing of names or recipes.
@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from laeo_data import build as builder
 from laeo_data import paths, recipes
 from laeo_data.dataset import Dataset, DatasetError
 from laeo_data.format import load_dataset_file, verify_file
@@ -105,7 +106,7 @@ def resolve_path(
             "laeo_data.load(name) builds on first use)",
         )
     print(f"laeo_data: building dataset {name!r} v{want} into {root} ...", file=sys.stderr)
-    built = recipes.build(f"{name}-v{want}", progress=progress)
+    built = builder.build(f"{name}-v{want}", progress=progress)
     return Path(built) if built is not None else paths.dataset_path(name, want)
 
 

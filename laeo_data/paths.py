@@ -125,3 +125,19 @@ __all__ = [
     "resolve",
     "temp_path_for",
 ]
+
+
+def recipe_dir() -> Path:
+    """Where the recipe files are: the repository's ``datasets/`` or the packaged copy."""
+    checkout = Path(__file__).resolve().parents[1]
+    if (checkout / "pyproject.toml").is_file() and (checkout / "datasets").is_dir():
+        return checkout / "datasets"  # a source checkout (editable install)
+    import importlib.resources
+
+    # An installed wheel: the files ship as the data-only package ``laeo_data.recipe_files``,
+    # which importlib exposes as a (multiplexed) traversable; any one file gives its folder.
+    packaged = importlib.resources.files("laeo_data.recipe_files")
+    for entry in packaged.iterdir():
+        if entry.name.endswith(".json"):
+            return Path(str(entry)).parent
+    raise FileNotFoundError(f"no dataset recipes found in {packaged}; reinstall laeo")

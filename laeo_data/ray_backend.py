@@ -1,6 +1,6 @@
 """Run dataset-build shards as Ray tasks, on a local Ray instance or an existing cluster.
 
-The driver (the process that calls ``laeo_data.recipes.build(..., backend="ray")``) submits one
+The driver (the process that calls ``laeo_data.builder.build(..., backend="ray")``) submits one
 task per shard, saves each result as a shard file the moment it arrives, and merges the shards
 exactly as the local backend does, so the dataset is identical (same content sha256). A task
 whose worker dies is retried by Ray; shards already saved are never recomputed on a rerun.

@@ -1,4 +1,4 @@
-"""Episodes: the policy models (v1 noise, v2 behaviour) and rollouts of the scripted expert.
+"""Episodes: the policy models (v1 noise, v2 behaviour, v3 saved actors) and their rollouts.
 
 Every episode ``i`` of a recipe draws its reset seed, its policy parameters and its action noise
 from ``SeedSequence([recipe_seed, i])`` (:func:`episode_streams`), so any subset of a stream can
@@ -16,6 +16,7 @@ import numpy as np
 
 from laeo_data.behaviour import BehaviourModel
 from laeo_data.format.schema import SPLIT_FIELDS
+from laeo_data.policy_behaviour import PolicyBehaviour
 
 #: Success-example rollouts use the recipe seed plus this, so they never coincide with episodes.
 EXPERT_SEED_OFFSET = 1_000_003
@@ -112,16 +113,28 @@ class NoiseSchedule:
         return params, self.bias_vector(params[3], action_dim), None
 
 
-#: What decides an episode's actions: v1 noise around the expert, or v2 emulated checkpoints.
-PolicyModel = NoiseSchedule | BehaviourModel
+#: What decides an episode's actions: v1 noise around the expert, v2 emulated checkpoints, or
+#: v3 saved actors of an online agent.
+PolicyModel = NoiseSchedule | BehaviourModel | PolicyBehaviour
 
 
 def policy_model(noise: dict[str, Any], behaviour: dict[str, Any] | None = None) -> PolicyModel:
-    """The policy model a recipe declares (``behaviour`` if it has one, else ``noise``)."""
+    """The policy model a recipe declares (``behaviour`` if it has one, else ``noise``); a
+    behaviour of ``"kind": "policy"`` rolls out saved actors, any other emulated checkpoints."""
     if behaviour:
         if noise:
-            raise ValueError("a recipe declares either 'noise' (v1) or 'behaviour' (v2), not both")
-        return BehaviourModel.from_dict(behaviour)
+            raise ValueError(
+                "a recipe declares either 'noise' (v1) or 'behaviour' (v2, v3), not both"
+            )
+        kind = behaviour.get("kind", "checkpoints")
+        if kind == "policy":
+            return PolicyBehaviour.from_dict(behaviour)
+        if kind != "checkpoints":
+            raise ValueError(
+                f"behaviour kind must be 'checkpoints' (emulated, v2) or 'policy' (saved "
+                f"actors, v3), got {kind!r}"
+            )
+        return BehaviourModel.from_dict({k: v for k, v in behaviour.items() if k != "kind"})
     return NoiseSchedule.from_dict(noise)
 
 
@@ -140,21 +153,26 @@ def rollout(
     *,
     bias: np.ndarray | None = None,
     transform: Any = None,
+    actor: Any = None,
     stop_after_success: int | None = None,
 ) -> dict[str, np.ndarray]:
-    """Run one episode of the env's scripted expert with the given noise parameters.
+    """Run one episode of the env's scripted expert (or of ``actor``) with the given noise.
 
     Returns per-episode arrays: ``observations`` (state vectors, T+1), ``actions`` (T),
     ``success`` (T+1), ``qpos``/``qvel`` (T+1). ``stop_after_success=k`` ends the episode k steps
     after the first success (used for success-example rollouts only). ``transform(action, t)``
     (a v2 checkpoint's systematic errors) maps the expert's action before noise is added.
+    ``actor(obs)`` (a v3 saved policy) replaces the expert: its action gets the same noise.
     """
     from laeo_data.envs import scripted_expert
 
     base = env.unwrapped
     gaussian_std, random_prob, rho = (float(p) for p in params[:3])
     bias = np.zeros(env.action_space.shape) if bias is None else bias
-    expert = scripted_expert(env)
+    if actor is None:
+        expert = scripted_expert(env)
+    else:
+        expert = _ActorAsExpert(actor)
     obs, info = env.reset(seed=reset_seed)
     expert.reset()
     low, high = env.action_space.low, env.action_space.high
@@ -215,6 +233,19 @@ def rollout(
     }
 
 
+class _ActorAsExpert:
+    """A saved policy behind the scripted expert's call signature ``(obs, info) -> action``."""
+
+    def __init__(self, actor: Any) -> None:
+        self.actor = actor
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        return self.actor(obs)
+
+
 #: Wrappers that ``gym.make`` adds and that hand the env's observation through unchanged.
 _PASS_THROUGH_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
 
@@ -246,6 +277,10 @@ def collect_episodes(
     for index in indices:
         reset_seed, rng = episode_streams(seed, index)
         params, bias, transform = noise.episode(rng, env.action_space.shape[0])
+        actor = None
+        if isinstance(noise, PolicyBehaviour):
+            noise.check_env(env.observation_space.shape[0], env.action_space.shape[0])
+            actor = noise.actor(params)
         episodes.append(
             rollout(
                 env,
@@ -254,6 +289,7 @@ def collect_episodes(
                 rng,
                 bias=bias,
                 transform=transform,
+                actor=actor,
                 stop_after_success=stop_after_success,
             )
         )

@@ -112,9 +112,9 @@ def built_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def build_small(built_root: Path):
     """``build(name)``: the path of the named dataset (``"name"``, latest recipe version, or
     ``"name-vN"``), built into the session root on first use and shared by every later test."""
-    from laeo_data import recipes
+    from laeo_data import build as builder
 
     def build(name: str) -> Path:
-        return recipes.build(name, root=built_root, progress=False)
+        return builder.build(name, root=built_root, progress=False)
 
     return build

@@ -25,7 +25,7 @@ STORED = Path(__file__).resolve().parent / "data" / "small_sha256.json"
 COMMENT = (
     "content_sha256 of every _small dataset, keyed '<name>-v<version>'; "
     "tests/test_stored_hashes.py rebuilds each and asserts it is unchanged. The v1 values were "
-    "built at commit f51cda0 (recipes.build(name, workers=1), one fresh data folder) on the "
+    "built at commit f51cda0 (builder.build(name, workers=1), one fresh data folder) on the "
     "machine and versions in '$made_with'. Add missing keys with "
     "`python -m tests.record_small_hashes`; never edit a stored value (a change that moves a "
     "dataset's data is a new recipe version)."
@@ -103,13 +103,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="build processes (default 1)")
     args = parser.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from laeo_data import recipes
+    from laeo_data import build as builder
 
     with tempfile.TemporaryDirectory() as tmp:
         root = args.root or Path(tmp)
 
         def build(name: str) -> Path:
-            return recipes.build(name, root=root, workers=args.workers, progress=False)
+            return builder.build(name, root=root, workers=args.workers, progress=False)
 
         added = record_missing(build)
     for key in added:

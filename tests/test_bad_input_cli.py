@@ -302,12 +302,13 @@ def test_import_minari_unwritable_output_is_found_first(root, tmp_path, capsys):
 
 
 def test_a_render_build_too_big_for_memory_is_refused_up_front(tmp_path, monkeypatch, capsys):
+    from laeo_data import build as builder
     from laeo_data import fileio, recipes, shards
     from laeo_data.cli import main as data_main
 
     monkeypatch.setattr(fileio, "available_ram", lambda: 8 * 10**9)
     with pytest.raises(MemoryError, match="1,594,821 frames"):
-        recipes.build("fetch_push_image_medium", root=tmp_path, progress=False)
+        builder.build("fetch_push_image_medium", root=tmp_path, progress=False)
     assert not (tmp_path / recipes.get_recipe("fetch_push_image_medium").file_name).exists()
     monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
     assert data_main(["build", "fetch_push_image_medium"]) != 0

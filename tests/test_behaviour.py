@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from laeo_data import build as builder
 from laeo_data import collect, recipes
 from laeo_data.behaviour import BehaviourModel
 
@@ -153,14 +154,14 @@ def test_recording_measurements_keeps_a_v2_builds_content_hash(tmp_path):
 
     raw = copy.deepcopy(recipes.get_recipe("fetch_reach_medium_small").raw)
     raw.update(episodes=4, success_band=None)
-    first = recipes.build(recipes.parse_recipe(raw), root=tmp_path / "a", progress=False, workers=1)
+    first = builder.build(recipes.parse_recipe(raw), root=tmp_path / "a", progress=False, workers=1)
     raw.update(measured_success_rate=0.5, measured_by="a test", calibration="re-measured")
     raw["fingerprint"] = {"episodes": [0], "expert_rollouts": 0, "sha256": "0" * 64}
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the made-up fingerprint and rate do not match
-        second = recipes.build(
+        second = builder.build(
             recipes.parse_recipe(raw), root=tmp_path / "b", progress=False, workers=1
         )
     assert fmt.content_hash(first) == fmt.content_hash(second)

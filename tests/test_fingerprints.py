@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import laeo_data
+from laeo_data import build as builder
 from laeo_data import collect, fingerprint, recipes
 from laeo_data.envs import fetch
 
@@ -123,17 +124,17 @@ def test_a_strict_build_of_a_moved_stream_fails_and_a_plain_one_warns(tmp_path):
 
     altered = _altered("fetch_reach_medium-v1", one_step)
     with pytest.raises(fingerprint.FingerprintMismatchError, match="fetch_reach_medium"):
-        recipes.build(altered, root=tmp_path / "strict", progress=False, workers=1, strict=True)
+        builder.build(altered, root=tmp_path / "strict", progress=False, workers=1, strict=True)
     assert not (tmp_path / "strict" / altered.file_name).exists()
-    with pytest.warns(recipes.StreamChangedWarning, match="fingerprint DIFFERS"):
-        path = recipes.build(altered, root=tmp_path / "plain", progress=False, workers=1)
+    with pytest.warns(builder.StreamChangedWarning, match="fingerprint DIFFERS"):
+        path = builder.build(altered, root=tmp_path / "plain", progress=False, workers=1)
     assert laeo_data.load(path).metadata["fingerprint"]["matches"] is False
 
 
 def test_the_build_and_the_rebuild_hash_the_same_episodes(tmp_path):
     raw = copy.deepcopy(recipes.get_recipe("sawyer_drawer_multitask_reach_near_small").raw)
     recipe = recipes.parse_recipe(raw)
-    path = recipes.build(recipe, root=tmp_path, progress=False, workers=1, strict=True)
+    path = builder.build(recipe, root=tmp_path, progress=False, workers=1, strict=True)
     meta = laeo_data.load(path).metadata["fingerprint"]
     assert meta["matches"] is True and meta["sha256"] == recipe.fingerprint["sha256"]
     assert meta["expert_rollouts"] == 20

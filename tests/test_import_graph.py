@@ -3,14 +3,19 @@ imports of a package's own ``__init__`` from inside it, no module above 600 line
 
 Every ``import`` counts, at any depth (inside functions too: a lazy import is still a
 dependency, and a circle of lazy imports is a circle of modules that need each other). Imports
-under ``if TYPE_CHECKING:`` never run and are left out. Importing ``a.b.c`` also runs the
-``__init__`` of ``a.b`` (unless the importer is inside ``a.b``), so that is an edge too.
+under ``if TYPE_CHECKING:`` never run, but a module that *uses* what one names at run time
+still depends on the module that defines it: a runtime use of the name itself, or a call of a
+method or property of the imported class on a value annotated with it (``recipe.stream`` runs
+``recipes`` code even though only an annotation names ``Recipe``) is an edge. Importing
+``a.b.c`` also runs the ``__init__`` of ``a.b`` (unless the importer is inside ``a.b``), so that
+is an edge too.
 """
 
 from __future__ import annotations
 
 import ast
 import itertools
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,6 +77,80 @@ def _runtime_nodes(tree: ast.AST) -> Iterator[ast.AST]:
         stack.extend(ast.iter_child_nodes(node))
 
 
+def _type_checking_imports(tree: ast.Module) -> Iterator[ast.ImportFrom]:
+    """The ``from X import Y`` statements inside ``if TYPE_CHECKING:`` blocks."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            for child in node.body:
+                if isinstance(child, ast.ImportFrom):
+                    yield child
+
+
+def _class_members(tree: ast.Module, name: str) -> set[str]:
+    """The methods and properties of class ``name`` defined in ``tree`` (code that runs when
+    called), not its plain (dataclass) fields."""
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef) and node.name == name:
+            return {
+                b.name for b in node.body if isinstance(b, ast.FunctionDef | ast.AsyncFunctionDef)
+            }
+    return set()
+
+
+def _annotation_nodes(tree: ast.AST) -> set[int]:
+    """ids of every node inside an annotation (with postponed annotations they never run)."""
+    out: set[int] = set()
+    for node in ast.walk(tree):
+        parts = []
+        if isinstance(node, ast.arg) and node.annotation is not None:
+            parts.append(node.annotation)
+        elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.returns:
+            parts.append(node.returns)
+        elif isinstance(node, ast.AnnAssign):
+            parts.append(node.annotation)
+        for part in parts:
+            out.update(id(n) for n in ast.walk(part))
+    return out
+
+
+def _runtime_uses_of_type_checking_names(module: Module, modules: dict[str, Module]):
+    """``(target module, line)`` for every run-time use of a name imported under
+    ``TYPE_CHECKING`` from ``target``: the name itself outside annotations, or a method or
+    property of that class read from a parameter annotated with it."""
+    in_annotation = _annotation_nodes(module.tree)
+    for imp in _type_checking_imports(module.tree):
+        target = imp.module or ""
+        if target not in modules:
+            continue
+        for alias in imp.names:
+            local = alias.asname or alias.name
+            members = _class_members(modules[target].tree, alias.name)
+            for node in _runtime_nodes(module.tree):
+                if (
+                    isinstance(node, ast.Name)
+                    and node.id == local
+                    and isinstance(node.ctx, ast.Load)
+                    and id(node) not in in_annotation
+                ):
+                    yield target, node.lineno
+                if not members or not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    continue
+                typed = {
+                    a.arg
+                    for a in (*node.args.posonlyargs, *node.args.args, *node.args.kwonlyargs)
+                    if a.annotation is not None
+                    and re.search(rf"\b{re.escape(local)}\b", ast.unparse(a.annotation))
+                }
+                for sub in ast.walk(node):
+                    if (
+                        isinstance(sub, ast.Attribute)
+                        and isinstance(sub.value, ast.Name)
+                        and sub.value.id in typed
+                        and sub.attr in members
+                    ):
+                        yield target, sub.lineno
+
+
 def _package_of(module: Module) -> str:
     return module.name if module.is_package else module.name.rpartition(".")[0]
 
@@ -130,6 +209,8 @@ def build_graph(modules: dict[str, Module]) -> Graph:
                 )
                 if hidden:
                     graph.hidden_imports.append(f"{where}: {ast.unparse(node)[:80]}")
+        for target, line in _runtime_uses_of_type_checking_names(module, modules):
+            add(target, line)
     return graph
 
 
@@ -266,11 +347,30 @@ def test_the_checker_sees_lazy_circles_hidden_imports_and_init_imports(tmp_path,
             "pkg/sub/x.py": "y = 1\n",
             "pkg/g.py": "from pkg.sub.x import y\n",  # runs pkg.sub's __init__ too
             "pkg/h.py": "from .a import f\nfrom . import b\n",  # relative imports resolve
+            # A TYPE_CHECKING name used at run time: i reads a property of j's class, and j
+            # imports i, so the two need each other although i imports j only for typing.
+            "pkg/i.py": (
+                "from __future__ import annotations\nfrom typing import TYPE_CHECKING\n"
+                "if TYPE_CHECKING:\n    from pkg.j import R\n\n"
+                "def use(r: R | None) -> R:\n    return r.stream\n"
+            ),
+            "pkg/j.py": (
+                "class R:\n    size = 1\n\n    @property\n    def stream(self):\n"
+                "        return 1\n\ndef build():\n    from pkg import i\n    return i\n"
+            ),
+            # Only annotations and a plain field: no edge.
+            "pkg/k.py": (
+                "from __future__ import annotations\nfrom typing import TYPE_CHECKING\n"
+                "if TYPE_CHECKING:\n    from pkg.j import R\n\n"
+                "def use(r: R) -> int:\n    return r.size\n"
+            ),
         },
     )
     found = cycles(graph)
     assert [c for c in found if set(c) == {"pkg.a", "pkg.b"}], found
     assert not [c for c in found if "pkg.e" in c]  # TYPE_CHECKING imports never run
+    assert [c for c in found if set(c) == {"pkg.i", "pkg.j"}], found  # ...unless used
+    assert "pkg.j" not in graph.edges["pkg.k"]
     assert any("pkg.c" in h and "import_module" in h for h in graph.hidden_imports)
     assert any(i.startswith("pkg.d ") for i in graph.init_imports), graph.init_imports
     assert not any(i.startswith("pkg.a ") for i in graph.init_imports)  # b is a submodule
@@ -299,7 +399,13 @@ COLLECTION = (
     "laeo_data.ray_backend",
     "laeo_data.collect",
 )
-ABOVE_COLLECTION = {"laeo_data.recipes", "laeo_data.hub", "laeo_data.fingerprint", "laeo_data"}
+ABOVE_COLLECTION = {
+    "laeo_data.recipes",
+    "laeo_data.build",
+    "laeo_data.hub",
+    "laeo_data.fingerprint",
+    "laeo_data",
+}
 
 
 def _package_imports(name: str) -> set[str]:

@@ -386,6 +386,26 @@ def test_tiny_online_run_writes_curve_and_actors_and_resumes_bit_for_bit(tmp_pat
         train_online(task, seed=0, out=tmp_path / "a", config=tiny_config(), resume=False,
                      progress=False)  # fmt: skip
 
+    # Shipping: float16 actors, each evaluated again; the trainer's curve kept beside it.
+    from laeo_algo.online.ship import ship_run
+    from laeo_data.fileio import sha256_file
+
+    doc = ship_run(tmp_path / "a", tmp_path / "ship" / "reach" / "tiny", progress=False)
+    shipped = tmp_path / "ship" / "reach" / "tiny"
+    assert sorted(f.name for f in shipped.iterdir()) == ["actors", "curve.json", "curve.png"]
+    assert [p["env_steps"] for p in doc["points"]] == [0, 200, 400]
+    assert doc["trainer_points"] == curve["points"] and doc["commands"] == curve["commands"]
+    for p in doc["points"]:
+        with np.load(shipped / p["policy"]) as z:
+            assert z["out_kernel"].dtype == np.float16
+        assert sha256_file(shipped / p["policy"]) == p["sha256"]
+        assert p["episodes"] == tiny_config().eval_episodes
+    assert json.loads((shipped / "curve.json").read_text())["weights_dtype"] == "float16"
+    ship_run(tmp_path / "a", shipped, progress=False, picture=False)  # replaced, not nested
+    assert sorted(f.name for f in shipped.iterdir()) == ["actors", "curve.json"]
+    with pytest.raises(ValueError, match="not an online run folder"):
+        ship_run(tmp_path / "nothing", tmp_path / "x", progress=False)
+
 
 # ----------------------------------------------------------------------------- CLI
 def _run_cli(argv, capsys) -> tuple[int, str]:
@@ -464,3 +484,51 @@ def test_online_help_imports_no_jax():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "usage: laeo online" in done.stdout and done.stdout.strip().endswith("[]")
+
+
+# ----------------------------------------------------------------------------- shipped runs
+def _shipped_actors() -> list:
+    from laeo_data.policy_behaviour import agents_dir, run_checkpoints
+
+    return [
+        path
+        for run in sorted(p.parent for p in agents_dir().glob("*/*/curve.json"))
+        for path in run_checkpoints(run).values()
+    ]
+
+
+def _jax_params_from_npz(policy: NpzPolicy):
+    """The online agent with the npz file's actor weights and goal (the trainer's layout)."""
+    from laeo_algo.online.agent import OnlineGCRLAgent
+
+    widths = tuple(int(k.shape[1]) for k in policy.kernels[:-1])
+    cfg = PRESETS["small"].agent.replace(actor_hidden=widths, critic_hidden=(8,), repr_dim=4)
+    agent = OnlineGCRLAgent(cfg, DataSpec((policy.obs_dim,), policy.action_dim, False, 1))
+    params = agent.init(jax.random.PRNGKey(0)).params
+    actor = jax.device_get(params["actor"])
+    mlp = actor["params"]["MLP_0"]
+    names = sorted(mlp, key=lambda k: int(k.split("_")[1]))
+    for name, k, b in zip(names, policy.kernels[:-1], policy.biases[:-1], strict=True):
+        mlp[name] = {"kernel": jnp.asarray(k), "bias": jnp.asarray(b)}
+    actor["params"]["Dense_0"] = {
+        "kernel": jnp.asarray(policy.kernels[-1]),
+        "bias": jnp.asarray(policy.biases[-1]),
+    }
+    norm = ObsNormalizer(policy.obs_mean, policy.obs_std)
+    return agent, {**params, "actor": actor, "goals": jnp.asarray(norm(policy.goal[None]))}, norm
+
+
+def test_every_shipped_actor_matches_the_jax_actor():
+    """datasets/agents: the numpy forward of every shipped actor equals the JAX actor's mode
+    action to 1e-5 on random inputs (the weights as stored, float16 ones cast to float32)."""
+    actors = _shipped_actors()
+    if not actors:  # the test of the checker itself runs on a made-up actor (above)
+        pytest.skip("no shipped agent runs under datasets/agents yet")
+    rng = np.random.default_rng(0)
+    for path in actors:
+        policy = NpzPolicy.load(path)
+        agent, params, norm = _jax_params_from_npz(policy)
+        obs = policy.obs_mean + policy.obs_std * rng.normal(size=(64, policy.obs_dim)) * 2
+        obs = obs.astype(np.float32)
+        want = np.asarray(agent.act(params, jnp.asarray(norm(obs))))
+        np.testing.assert_allclose(policy.act(obs), want, atol=1e-5, rtol=0, err_msg=str(path))

@@ -11,6 +11,7 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the Ray backend is optional: pip install 'laeo[ray]'")
 
+from laeo_data import build as builder  # noqa: E402
 from laeo_data import recipes  # noqa: E402
 from laeo_data.format import content_hash  # noqa: E402
 
@@ -39,11 +40,11 @@ def local_ray():
 @pytest.fixture(scope="module")
 def local_build(tmp_path_factory):
     root = tmp_path_factory.mktemp("local")
-    return recipes.build(recipes.parse_recipe(RECIPE), root=root, progress=False, workers=1)
+    return builder.build(recipes.parse_recipe(RECIPE), root=root, progress=False, workers=1)
 
 
 def test_ray_build_equals_local_build(local_ray, local_build, tmp_path):
-    path = recipes.build(recipes.parse_recipe(RECIPE), root=tmp_path, progress=False, backend="ray")
+    path = builder.build(recipes.parse_recipe(RECIPE), root=tmp_path, progress=False, backend="ray")
     assert content_hash(path) == content_hash(local_build)
 
 
@@ -66,7 +67,7 @@ def test_killed_task_is_retried_and_dataset_is_identical(local_ray, local_build,
     killer = threading.Thread(target=_kill_first_shard_worker, args=(stop, killed), daemon=True)
     killer.start()
     try:
-        path = recipes.build(
+        path = builder.build(
             recipes.parse_recipe(RECIPE), root=tmp_path, progress=False, backend="ray"
         )
     finally:

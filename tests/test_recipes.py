@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import laeo_data
+from laeo_data import build as builder
 from laeo_data import collect, recipes, shards
 from laeo_data.envs.sawyer import MULTITASK_TASKS
 from laeo_data.format import content_hash
@@ -109,16 +110,16 @@ def test_image_dataset_holds_the_same_episodes_as_its_state_dataset(build_small)
 def tiny_build(tmp_path_factory):
     """TINY built once in one process (workers=1): the reference the other TINY builds equal."""
     root = tmp_path_factory.mktemp("tiny-reference")
-    return recipes.build(recipes.parse_recipe(TINY), root=root, progress=False, workers=1)
+    return builder.build(recipes.parse_recipe(TINY), root=root, progress=False, workers=1)
 
 
 @pytest.mark.slow  # TINY builds (several seconds each)
 def test_same_recipe_and_seed_give_identical_content(tmp_path, tiny_build):
     recipe = recipes.parse_recipe(TINY)
     a = tiny_build
-    b = recipes.build(recipe, root=tmp_path / "b", progress=False, workers=2)
+    b = builder.build(recipe, root=tmp_path / "b", progress=False, workers=2)
     assert content_hash(a) == content_hash(b)
-    other = recipes.build(replace(recipe, seed=6), root=tmp_path / "c", progress=False)
+    other = builder.build(replace(recipe, seed=6), root=tmp_path / "c", progress=False)
     assert content_hash(other) != content_hash(a)
 
 
@@ -139,12 +140,12 @@ def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch, 
     monkeypatch.setattr(shards, "run_job", interrupted)
     monkeypatch.setenv("LAEO_DATA_DIR", str(tmp_path))
     with pytest.raises(KeyboardInterrupt):
-        recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+        builder.build(recipe, root=tmp_path, progress=False, workers=1)
     assert not (tmp_path / recipe.file_name).exists()
     with pytest.raises(laeo_data.DatasetError):
         laeo_data.load(recipe.name, build=False)  # nothing load would accept
     calls.clear()
-    path = recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+    path = builder.build(recipe, root=tmp_path, progress=False, workers=1)
     assert calls == [(2, 4), (4, 6)]  # the finished shard was reused
     assert content_hash(path) == content_hash(tiny_build)  # equal to an uninterrupted build
     assert not (tmp_path / ".shards" / recipe.file_name).exists()  # cleaned up after success
@@ -152,7 +153,7 @@ def test_interrupted_build_leaves_no_dataset_and_resumes(tmp_path, monkeypatch, 
 
 def _build_in_process(args):
     raw, root = args
-    return str(recipes.build(recipes.parse_recipe(raw), root=root, progress=False, workers=1))
+    return str(builder.build(recipes.parse_recipe(raw), root=root, progress=False, workers=1))
 
 
 @pytest.mark.slow  # TINY builds (several seconds each)
@@ -167,15 +168,15 @@ def test_two_builds_of_one_name_at_once_do_not_collide(tmp_path, tiny_build):
 def test_a_strict_build_outside_its_band_is_not_written(tmp_path):
     recipe = replace(recipes.parse_recipe(TINY), success_band=(0.99, 1.0))
     with pytest.raises(RuntimeError, match="outside the recipe's band"):
-        recipes.build(recipe, root=tmp_path, progress=False, workers=1, strict=True)
+        builder.build(recipe, root=tmp_path, progress=False, workers=1, strict=True)
     assert not (tmp_path / recipe.file_name).exists()
 
 
 def test_a_build_outside_its_band_is_written_with_a_warning(tmp_path):
     # A recipe frozen at a rate this stream cannot reproduce: as if built on other versions.
     recipe = replace(recipes.parse_recipe(TINY), measured_success_rate=0.0)
-    with pytest.warns(recipes.BandMissWarning) as caught:
-        path = recipes.build(recipe, root=tmp_path, progress=False, workers=1)
+    with pytest.warns(builder.BandMissWarning) as caught:
+        path = builder.build(recipe, root=tmp_path, progress=False, workers=1)
     message = str(caught[0].message)
     dataset = laeo_data.load(path)
     rate = dataset.metadata["success_rate"]
@@ -192,11 +193,11 @@ def test_shards_of_an_edited_recipe_are_not_reused(tmp_path):
     # name and version must start over instead of resuming from the old noise's episodes.
     old = replace(recipes.parse_recipe(TINY), success_band=(0.99, 1.0))
     with pytest.raises(RuntimeError, match="outside the recipe's band"):
-        recipes.build(old, root=tmp_path, progress=False, workers=1, strict=True)
+        builder.build(old, root=tmp_path, progress=False, workers=1, strict=True)
     assert any((tmp_path / ".shards" / old.file_name).rglob("*.npz"))
     new = replace(old, success_band=None, noise={"gaussian_std": [0, 0.1]})
-    path = recipes.build(new, root=tmp_path, progress=False, workers=1)
-    clean = recipes.build(new, root=tmp_path / "clean", progress=False, workers=1)
+    path = builder.build(new, root=tmp_path, progress=False, workers=1)
+    clean = builder.build(new, root=tmp_path / "clean", progress=False, workers=1)
     assert content_hash(path) == content_hash(clean)
 
 

@@ -70,7 +70,7 @@ def test_record_adds_only_missing_keys(tmp_path):
     target.write_text(json.dumps(stored))
     built = []
 
-    def build(name):  # stands in for recipes.build: any dataset file will do
+    def build(name):  # stands in for laeo_data.build.build: any dataset file will do
         built.append(name)
         ds = point_dataset(seed=0, episodes=4, horizon=5, n_examples=3)
         return laeo_data.write_dataset(

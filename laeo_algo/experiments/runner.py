@@ -55,9 +55,9 @@ class RandomPolicy:
 
 
 def _dataset_path(name: str, data_root: str | None, progress: bool = False) -> Path:
-    from laeo_data import recipes
+    from laeo_data import build as builder
 
-    return recipes.build(name, root=data_root, progress=progress)
+    return builder.build(name, root=data_root, progress=progress)
 
 
 def _agent_policy(

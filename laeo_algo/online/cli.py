@@ -58,6 +58,36 @@ def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
     o.add_argument("--no-progress", action="store_true", help="no progress line")
     o.set_defaults(func=run_online)
 
+    ship = subparsers.add_parser(
+        "online-ship",
+        parents=list(parents),
+        help="copy an online run's actors (float16), config and curve for shipping, "
+        "re-evaluating every shipped actor (docs/online.md)",
+    )
+    ship.add_argument("run", help="the run folder of `laeo online`")
+    ship.add_argument("dest", help="where the shipped run goes, e.g. datasets/agents/TASK/RUN")
+    ship.add_argument(
+        "--dtype", choices=["float16", "float32"], default="float16", help="weights (float16)"
+    )
+    ship.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ship.set_defaults(func=run_ship)
+
+
+def run_ship(args: argparse.Namespace) -> None:
+    """The ``online-ship`` subcommand."""
+    run = Path(args.run)
+    if not (run / "curve.json").is_file():
+        raise UsageError(f"{run}: not an online run folder (no curve.json)")
+    from laeo_algo.online.ship import ship_run
+
+    doc = ship_run(run, args.dest, dtype=args.dtype, progress=not args.no_progress)
+    rates = ", ".join(f"{p['success_rate']:.0%}" for p in doc["points"])
+    size = sum(f.stat().st_size for f in Path(args.dest).rglob("*") if f.is_file())
+    print(
+        f"{args.dest}: {len(doc['points'])} actors ({args.dtype}), {size / 1e6:.1f} MB; "
+        f"success of the shipped actors: {rates}"
+    )
+
 
 def _check_task(task: str) -> None:
     import gymnasium as gym

@@ -1,0 +1,130 @@
+"""Ship an online run: its actors (in a smaller dtype), config, curve and command, no checkpoint.
+
+A run folder of :func:`laeo_algo.online.train_online` holds the whole train state and the replay
+buffer (tens of MB); a shipped run under ``datasets/agents/<task>/<run>/`` keeps only what the
+``policy`` behaviour of a recipe rolls out (``actors/env*.npz``) and what documents it
+(``curve.json``: the config, the commands, the trainer's success curve, timings). Weights saved
+in float32 by the trainer are written in ``dtype`` (float16 halves them) and **every shipped
+actor is evaluated again** with the trainer's protocol (mode policy, ``eval_episodes`` from reset
+seed ``eval_seed``), so the shipped curve describes the shipped files; the trainer's own curve
+is kept beside it (``trainer_points``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from laeo_algo.evaluate import evaluate
+from laeo_algo.online.trainer import ACTORS_DIR, CURVE_NAME, KIND
+from laeo_data import fileio
+from laeo_data.policy_npz import NpzPolicy, save_policy
+
+SHIPPED_KIND = "laeo_algo.online.shipped"
+CURVE_PICTURE = "curve.png"
+
+
+def ship_run(
+    run_dir: str | os.PathLike[str],
+    dest: str | os.PathLike[str],
+    *,
+    dtype: str = "float16",
+    progress: bool = True,
+    picture: bool = True,
+) -> dict[str, Any]:
+    """Copy a finished (or partial) online run's actors and curve to ``dest`` (see the module
+    docstring); returns the shipped ``curve.json`` document. ``picture`` also draws the curve
+    to ``curve.png`` (needs matplotlib). ``dest`` is replaced atomically (written beside it,
+    then renamed)."""
+    import gymnasium as gym
+
+    import laeo_data  # noqa: F401  (registers the LAEO envs)
+
+    run_dir, dest = Path(run_dir), Path(dest)
+    doc = _read_curve(run_dir)
+    if dtype not in ("float16", "float32"):
+        raise ValueError(f"dtype must be float16 or float32, got {dtype!r}")
+    cfg = doc["config"]
+    env = gym.make(doc["task"])
+    tmp = dest.with_name(dest.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / ACTORS_DIR).mkdir(parents=True)
+    points = []
+    for point in tqdm(doc["points"], desc=f"ship {run_dir.name}", disable=not progress):
+        src = run_dir / point["policy"]
+        with np.load(src, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays["meta"]))
+        n = sum(1 for k in arrays if k.startswith("hidden_kernel_"))
+        kernels = [arrays[f"hidden_kernel_{i}"] for i in range(n)] + [arrays["out_kernel"]]
+        biases = [arrays[f"hidden_bias_{i}"] for i in range(n)] + [arrays["out_bias"]]
+        target = tmp / point["policy"]
+        meta = {k: v for k, v in meta.items() if k not in ("format", "version")}
+        save_policy(
+            target,
+            kernels,
+            biases,
+            obs_mean=arrays["obs_mean"],
+            obs_std=arrays["obs_std"],
+            goal=arrays["goal"],
+            meta={**meta, "shipped_dtype": dtype},
+            dtype=dtype,
+        )
+        res = evaluate(NpzPolicy.load(target), env, cfg["eval_episodes"], cfg["eval_seed"])
+        points.append(
+            {
+                "env_steps": point["env_steps"],
+                "grad_steps": point["grad_steps"],
+                "success_rate": res.success_rate,
+                "stderr": res.stderr,
+                "episodes": res.episodes,
+                "skipped": res.skipped,
+                "policy": point["policy"],
+                "sha256": fileio.sha256_file(target),
+            }
+        )
+    env.close()
+    shipped = {
+        "kind": SHIPPED_KIND,
+        "task": doc["task"],
+        "seed": doc["seed"],
+        "config": cfg,
+        "goal": doc["goal"],
+        "eval_seed": doc["eval_seed"],
+        "commands": doc["commands"],
+        "weights_dtype": dtype,
+        "points": points,
+        "trainer_points": doc["points"],
+        "timing": doc["timing"],
+        "env_steps": doc["points"][-1]["env_steps"],
+        "grad_steps": doc["points"][-1]["grad_steps"],
+    }
+    (tmp / CURVE_NAME).write_text(json.dumps(shipped, indent=1) + "\n")
+    if picture:
+        from laeo_algo.plot import plot_online_curve
+
+        title = f"{doc['task']} seed {doc['seed']}: {dest.parent.name}/{dest.name}"
+        plot_online_curve(shipped, tmp / CURVE_PICTURE, title)
+    old = dest.with_name(dest.name + ".old")
+    if dest.exists():
+        dest.rename(old)
+    tmp.rename(dest)
+    shutil.rmtree(old, ignore_errors=True)
+    return shipped
+
+
+def _read_curve(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / CURVE_NAME
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{run_dir}: no {CURVE_NAME} (not an online run folder)") from None
+    if doc.get("kind") != KIND or not doc.get("points"):
+        raise ValueError(f"{path}: not an online run's curve with evaluation points")
+    return doc
