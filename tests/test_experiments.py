@@ -405,3 +405,22 @@ def test_low_quality_study_plans_every_variant_and_shares_the_baselines_runs():
     )
     with pytest.raises(ValueError, match="not a variant"):
         Cell("x", "g", "fetch_push_hard", "oril", 0, variant="laeo_td")
+
+
+def test_a_scale_pins_dataset_versions_without_renaming_its_rows(monkeypatch):
+    """A v3 recipe must not move the v2 reproduction: the scale resolves a name to its newest
+    version within the pin, and the cell keeps the plain name (record keys unchanged)."""
+    import dataclasses
+
+    from laeo_algo.experiments.scales import SCALES
+    from laeo_data import recipes
+
+    found = {"a": [1, 2, 3], "b": [1], "c": [2], "d": [3]}
+    monkeypatch.setattr(recipes, "versions", lambda name: found[name])
+    cpu = SCALES["cpu"]
+    assert cpu.data_version == 2
+    assert [cpu.dataset_ref(n) for n in "abc"] == ["a-v2", "b", "c"]
+    with pytest.raises(ValueError, match="has only v3"):
+        cpu.dataset_ref("d")
+    assert dataclasses.replace(cpu, data_version=None).dataset_ref("a") == "a"
+    assert dataclasses.replace(cpu, data_version=3).dataset_ref("a") == "a"

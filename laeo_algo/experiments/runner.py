@@ -73,7 +73,7 @@ def _cem_policy(
     from laeo_algo.cem import CEMPolicy
 
     examples = laeo_data.load(
-        _dataset_path(target.example_dataset or "", data_root), quiet=True
+        _dataset_path(scale.dataset_ref(target.example_dataset or ""), data_root), quiet=True
     ).success_examples.observations
     example = examples[cell.seed % len(examples)]
     return CEMPolicy.from_agent(agent, example, scale.cem, seed=cell.seed)
@@ -101,7 +101,7 @@ def run_fit(
     from laeo_algo.registry import config_to_dict, get_config
 
     scale = SCALES[scale_name]
-    dataset = laeo_data.load(_dataset_path(cell.dataset, data_root), quiet=True)
+    dataset = laeo_data.load(_dataset_path(scale.dataset_ref(cell.dataset), data_root), quiet=True)
     # The cell's example count (None: the whole pool) overrides the preset's default.
     dtype = {"compute_dtype": scale.compute_dtype} if scale.compute_dtype else {}
     cfg = get_config(
@@ -363,7 +363,10 @@ def run_experiments(
         {c.dataset for c in todo}
         | {t.example_dataset for c in todo for t in c.evals if t.example_dataset}
     )
-    built = {name: content_hash(_dataset_path(name, root, progress=progress)) for name in datasets}
+    built = {
+        name: content_hash(_dataset_path(sc.dataset_ref(name), root, progress=progress))
+        for name in datasets
+    }
 
     # One unit per distinct training run: its first cell and the union of evaluations needed.
     units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
@@ -482,7 +485,7 @@ def plan(
 
     def facts(ds: str) -> tuple[Any, str | None]:
         if ds not in recipe_of:
-            recipe_of[ds] = recipes.get_recipe(ds)
+            recipe_of[ds] = recipes.get_recipe(sc.dataset_ref(ds))
             path = root / recipe_of[ds].file_name
             sha_of[ds] = content_hash(path) if path.exists() else None
         return recipe_of[ds], sha_of[ds]

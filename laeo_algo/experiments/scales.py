@@ -54,6 +54,10 @@ class Scale:
     experiment_seeds: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
     compute_dtype: str | None = None  # overrides the preset's (None: keep it)
     description: str = ""
+    # The newest dataset version the scale's runs use (None: the latest of each recipe). The
+    # reproduction was made on v1/v2 data: a v3 recipe must not move its rows silently; records
+    # keep the plain names, and the build each was measured on is checked by its content hash.
+    data_version: int | None = 2
 
     def steps_for(self, dataset: str) -> int:
         """Gradient steps of a run on ``dataset`` (a recipe name): image or state steps."""
@@ -62,6 +66,22 @@ class Scale:
     def episodes_for(self, policy: str) -> int:
         """Evaluation episodes per seed of an ``EvalTarget.policy`` (planners get fewer)."""
         return policy_kind(policy).episodes(self)
+
+    def dataset_ref(self, name: str) -> str:
+        """``name`` pinned to the newest version <= :attr:`data_version` (``name-vN``), or
+        ``name`` itself when its latest version is within the pin (or there is no pin)."""
+        from laeo_data.recipes import versions
+
+        if self.data_version is None:
+            return name
+        found = versions(name)
+        usable = [v for v in found if v <= self.data_version]
+        if not usable:
+            raise ValueError(
+                f"scale {self.name!r} uses dataset versions <= {self.data_version}, and "
+                f"{name} has only {', '.join(f'v{v}' for v in found)}"
+            )
+        return name if max(found) == max(usable) else f"{name}-v{max(usable)}"
 
     def dataset(self, base: str) -> str | None:
         """The recipe that stands for the paper's dataset ``base`` at this scale (None: none)."""

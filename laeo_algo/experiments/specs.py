@@ -250,7 +250,8 @@ def _examples_cells(scale: Scale) -> list[Cell]:
 
 def _examples_x(scale: Scale) -> dict[str, float]:
     # "all": the whole example pool the recipe keeps.
-    pool = get_recipe(_name("fetch_push_image_medium", scale)).success_examples.pool
+    pool = get_recipe(scale.dataset_ref(_name("fetch_push_image_medium", scale)))
+    pool = pool.success_examples.pool
     return {**{str(n): float(n) for n in scale.num_examples}, "all": float(pool)}
 
 
@@ -261,23 +262,28 @@ def _size_datasets(scale: Scale) -> list[str]:
     return [_name(base, scale) for _, base in SIZE_TASKS]
 
 
-def size_label(dataset: str) -> str:
+def size_label(dataset: str, scale: Scale) -> str:
     """A size-study row: the dataset's episode count, plus the paper's 0.1x/1x/10x where the
-    count is the paper's."""
-    episodes = get_recipe(dataset).total_episodes
-    paper = {get_recipe(base).total_episodes: factor for factor, base in SIZE_TASKS}
+    count is the paper's (both of the versions ``scale`` uses)."""
+    episodes = get_recipe(scale.dataset_ref(dataset)).total_episodes
+    paper = {
+        get_recipe(scale.dataset_ref(base)).total_episodes: factor for factor, base in SIZE_TASKS
+    }
     return f"{episodes:,} episodes" + (f" ({paper[episodes]})" if episodes in paper else "")
 
 
 def _size_cells(scale: Scale) -> list[Cell]:
     # Every dataset of the size study is its own row, named by it (not by a paper base).
-    groups = [(size_label(ds), ds, None) for ds in _size_datasets(scale)]
+    groups = [(size_label(ds, scale), ds, None) for ds in _size_datasets(scale)]
     return _rows("dataset_size", groups, ("laeo", "oril"), scale)
 
 
 def _size_x(scale: Scale) -> dict[str, float]:
     # The plot's x axis: the episodes each dataset of the size study holds at this scale.
-    return {size_label(ds): float(get_recipe(ds).total_episodes) for ds in _size_datasets(scale)}
+    return {
+        size_label(ds, scale): float(get_recipe(scale.dataset_ref(ds)).total_episodes)
+        for ds in _size_datasets(scale)
+    }
 
 
 def _random_x_cells(scale: Scale) -> list[Cell]:
