@@ -117,7 +117,10 @@ def _record(name: str, row: dict) -> None:
     if not raw.get("reference_scores"):
         raise SystemExit(f"{name}: measure random/expert first (benchmarks/reference_scores.py)")
     raw["reference_scores"].update(
-        bc_mean=row["bc_mean"], bc_se=row["bc_se"], bc_protocol=row["bc_protocol"]
+        bc_mean=row["bc_mean"],
+        bc_se=row["bc_se"],
+        bc_rates=row["bc_rates"],
+        bc_protocol=f"{row['bc_protocol']}; dataset content sha256 {row['dataset_sha256']}",
     )
     recipes.write_recipe_file(path, raw)
 

@@ -72,8 +72,14 @@ def main() -> None:
             f"{r['expert']:.1%} ± {r['expert_se']:.1%} | {data} | "
             f"{r['reset_successes']}/{r['episodes']} | {r['seconds']} |"
         )
+    # Merge by name: measuring some datasets keeps the rows of the others.
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(rows, indent=2) + "\n")
+    measured = {r["name"] for r in rows}
+    old = json.loads(RESULTS.read_text()) if RESULTS.exists() else []
+    merged = sorted([r for r in old if r["name"] not in measured] + rows, key=lambda r: r["name"])
+    tmp = RESULTS.with_suffix(".tmp")
+    tmp.write_text(json.dumps(merged, indent=2) + "\n")
+    tmp.replace(RESULTS)
 
 
 def _record(name: str, scores: dict) -> None:

@@ -102,8 +102,9 @@ def plot_online_curve(doc: dict[str, Any], out: str | os.PathLike[str], title: s
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.2), constrained_layout=True)
-    series = [("shipped actors", doc["points"], "-")]
-    if doc.get("trainer_points"):
+    shipped = bool(doc.get("trainer_points"))
+    series = [("shipped actors" if shipped else "evaluator (mode policy)", doc["points"], "-")]
+    if shipped:
         series.append(("trainer (float32)", doc["trainer_points"], "--"))
     for label, points, style in series:
         steps = [p["env_steps"] for p in points]

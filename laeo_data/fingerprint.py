@@ -151,19 +151,20 @@ def choose_episodes(recipe: Recipe) -> tuple[int, ...]:
 def _choose(seed: int, model_json: str, scan: int) -> tuple[int, ...]:
     model = collect.policy_model(*json.loads(model_json))
     params = np.stack([model.draw(collect.episode_streams(seed, i)[1]) for i in range(scan)])
-    return select_from_params(params)
+    return select_from_params(params, getattr(model, "component_columns", ()))
 
 
-def select_from_params(params: np.ndarray) -> tuple[int, ...]:
+def select_from_params(params: np.ndarray, components: Sequence[int] = ()) -> tuple[int, ...]:
     """Episode 0 and, per column of ``params`` (episodes x parameters), the episodes with its
     smallest and largest value, or the first episode of each value when it takes at most
-    :data:`MAX_COMPONENTS` values (a mixture component)."""
+    :data:`MAX_COMPONENTS` values (a mixture component) or is one of the model's declared
+    ``components`` (a v3 run's checkpoints: every saved actor is rolled out, however many)."""
     chosen = {0}
-    for column in params.T:
+    for index, column in enumerate(params.T):
         if np.ptp(column) == 0:
             continue
         values, first = np.unique(column, return_index=True)
-        if len(values) <= MAX_COMPONENTS:
+        if len(values) <= MAX_COMPONENTS or index in components:
             chosen.update(int(i) for i in first)  # one episode of every component
         else:
             chosen.update((int(np.argmin(column)), int(np.argmax(column))))

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -98,6 +98,10 @@ class PolicyBehaviour:
     gaussian_std: tuple[float, float] = (0.0, 0.0)
     random_action_prob: tuple[float, float] = (0.0, 0.0)
     noise_correlation: tuple[float, float] = (0.0, 0.0)
+    # Options of every episode's env.reset: the online agent's evaluator reset FetchReach with
+    # its start offset (the env's ``evaluation_reset_options``); without it, the mode policy of
+    # one checkpoint would run one and the same FetchReach episode every time.
+    reset_options: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, spec: dict[str, Any]) -> PolicyBehaviour:
@@ -108,6 +112,7 @@ class PolicyBehaviour:
             "window",
             "checkpoints",
             "files",
+            "reset_options",
             "$comment",
             *NOISE_PARAMS,
         }
@@ -144,12 +149,19 @@ class PolicyBehaviour:
             ranges[key] = (lo, hi)
         if ranges["noise_correlation"][1] >= 1.0:
             raise ValueError("policy behaviour noise_correlation must stay below 1")
-        return cls(checkpoints=tuple(checkpoints), run=run, **ranges)
+        options = spec.get("reset_options", {})
+        if not isinstance(options, dict) or not all(isinstance(k, str) for k in options):
+            raise ValueError(f"policy behaviour reset_options must be a dict, got {options!r}")
+        return cls(checkpoints=tuple(checkpoints), run=run, reset_options=dict(options), **ranges)
 
     @property
     def param_names(self) -> tuple[str, ...]:
         """Names of the ``policy_params`` columns an episode records."""
         return (*NOISE_PARAMS, "checkpoint", "checkpoint_env_steps")
+
+    #: ``policy_params`` columns that name a mixture component (the checkpoint): the stream
+    #: fingerprint rolls out one episode of each (laeo_data.fingerprint).
+    component_columns = (len(NOISE_PARAMS), len(NOISE_PARAMS) + 1)
 
     def shares(self) -> np.ndarray:
         """Each checkpoint's probability of being an episode's."""

@@ -154,6 +154,7 @@ def rollout(
     bias: np.ndarray | None = None,
     transform: Any = None,
     actor: Any = None,
+    reset_options: dict[str, Any] | None = None,
     stop_after_success: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Run one episode of the env's scripted expert (or of ``actor``) with the given noise.
@@ -163,6 +164,7 @@ def rollout(
     after the first success (used for success-example rollouts only). ``transform(action, t)``
     (a v2 checkpoint's systematic errors) maps the expert's action before noise is added.
     ``actor(obs)`` (a v3 saved policy) replaces the expert: its action gets the same noise.
+    ``reset_options`` go to ``env.reset`` (v3: the online agent's evaluator's options).
     """
     from laeo_data.envs import scripted_expert
 
@@ -173,7 +175,7 @@ def rollout(
         expert = scripted_expert(env)
     else:
         expert = _ActorAsExpert(actor)
-    obs, info = env.reset(seed=reset_seed)
+    obs, info = env.reset(seed=reset_seed, options=reset_options)
     expert.reset()
     low, high = env.action_space.low, env.action_space.high
     # ``rng.uniform(low, high)`` with array bounds costs ~12 us a call (argument broadcasting);
@@ -277,10 +279,10 @@ def collect_episodes(
     for index in indices:
         reset_seed, rng = episode_streams(seed, index)
         params, bias, transform = noise.episode(rng, env.action_space.shape[0])
-        actor = None
+        actor, options = None, None
         if isinstance(noise, PolicyBehaviour):
             noise.check_env(env.observation_space.shape[0], env.action_space.shape[0])
-            actor = noise.actor(params)
+            actor, options = noise.actor(params), dict(noise.reset_options) or None
         episodes.append(
             rollout(
                 env,
@@ -290,6 +292,7 @@ def collect_episodes(
                 bias=bias,
                 transform=transform,
                 actor=actor,
+                reset_options=options,
                 stop_after_success=stop_after_success,
             )
         )

@@ -518,6 +518,7 @@ def _jax_params_from_npz(policy: NpzPolicy):
     return agent, {**params, "actor": actor, "goals": jnp.asarray(norm(policy.goal[None]))}, norm
 
 
+@pytest.mark.slow  # one JAX actor per shipped file
 def test_every_shipped_actor_matches_the_jax_actor():
     """datasets/agents: the numpy forward of every shipped actor equals the JAX actor's mode
     action to 1e-5 on random inputs (the weights as stored, float16 ones cast to float32)."""

@@ -101,6 +101,7 @@ def test_unknown_run_names_the_shipped_runs():
         collect.policy_model({}, {"kind": "weird"})
 
 
+@pytest.mark.slow  # builds datasets
 def test_build_rolls_out_each_episodes_checkpoint_exactly(run_dir, tmp_path):
     recipe = recipes.parse_recipe(_recipe(run_dir, window=[0, 2000]))
     path = builder.build(recipe, root=tmp_path, progress=False, workers=1, check_band=False)
@@ -135,6 +136,7 @@ def test_actor_forward_is_float32_rounding_of_float64(run_dir):
     assert act(obs).dtype == np.float32
 
 
+@pytest.mark.slow  # builds datasets
 def test_collect_cli_rolls_out_a_users_actor(run_dir, tmp_path, capsys):
     from laeo_data.cli import main
 
@@ -170,3 +172,22 @@ def test_shipped_runs_are_complete_and_small():
         for point in doc["points"]:
             assert sha256_file(run / point["policy"]) == point["sha256"], point["policy"]
         assert doc["commands"], run
+
+
+@pytest.mark.slow  # builds datasets
+def test_reset_options_give_the_evaluators_varied_starts(run_dir, tmp_path):
+    """FetchReach resets to one state unless reset with its start offset: a noise-free
+    checkpoint then runs one episode over and over; the option makes the starts differ."""
+    starts = {}
+    for options in ({}, {"start_offset": 0.03}):
+        raw = _recipe(run_dir, window=[0, 0], reset_options=options)
+        raw["name"] = f"policy_tiny_{len(options)}"
+        path = builder.build(
+            recipes.parse_recipe(raw), root=tmp_path, progress=False, workers=1, check_band=False
+        )
+        split = laeo_data.load(path, quiet=True).train
+        starts[bool(options)] = split.observations[split.obs_starts]
+    assert np.ptp(starts[False], axis=0).max() == 0  # one start state
+    assert np.ptp(starts[True][:, :3], axis=0).min() > 1e-3  # the gripper starts differ
+    with pytest.raises(ValueError, match="reset_options must be a dict"):
+        recipes.parse_recipe(_recipe(run_dir, window=[0, 0], reset_options=[1]))

@@ -216,7 +216,7 @@ def test_cli_build_is_strict_only_when_asked(monkeypatch, tmp_path):
         calls.append(kwargs)
         return tmp_path / f"{name}.h5"
 
-    monkeypatch.setattr(recipes, "build", fake_build)
+    monkeypatch.setattr(builder, "build", fake_build)
     assert cli.main(["build", "fetch_reach_medium_small"]) == 0
     assert cli.main(["build", "--strict", "fetch_reach_medium_small"]) == 0
     assert [c["strict"] for c in calls] == [False, True]
