@@ -403,6 +403,9 @@ def test_tiny_online_run_writes_curve_and_actors_and_resumes_bit_for_bit(tmp_pat
     assert json.loads((shipped / "curve.json").read_text())["weights_dtype"] == "float16"
     ship_run(tmp_path / "a", shipped, progress=False, picture=False)  # replaced, not nested
     assert sorted(f.name for f in shipped.iterdir()) == ["actors", "curve.json"]
+    part = ship_run(tmp_path / "a", tmp_path / "part", progress=False, picture=False, until=200)
+    assert [p["env_steps"] for p in part["points"]] == [0, 200]
+    assert part["run_env_steps"] == 400 and len(part["trainer_points"]) == 3
     with pytest.raises(ValueError, match="not an online run folder"):
         ship_run(tmp_path / "nothing", tmp_path / "x", progress=False)
 

@@ -69,6 +69,13 @@ def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
     ship.add_argument(
         "--dtype", choices=["float16", "float32"], default="float16", help="weights (float16)"
     )
+    ship.add_argument(
+        "--until",
+        type=int_at_least(0),
+        default=None,
+        metavar="ENV_STEPS",
+        help="ship only the actors up to this many env steps (default: all)",
+    )
     ship.add_argument("--no-progress", action="store_true", help="no progress bar")
     ship.set_defaults(func=run_ship)
 
@@ -80,7 +87,9 @@ def run_ship(args: argparse.Namespace) -> None:
         raise UsageError(f"{run}: not an online run folder (no curve.json)")
     from laeo_algo.online.ship import ship_run
 
-    doc = ship_run(run, args.dest, dtype=args.dtype, progress=not args.no_progress)
+    doc = ship_run(
+        run, args.dest, dtype=args.dtype, progress=not args.no_progress, until=args.until
+    )
     rates = ", ".join(f"{p['success_rate']:.0%}" for p in doc["points"])
     size = sum(f.stat().st_size for f in Path(args.dest).rglob("*") if f.is_file())
     print(

@@ -37,11 +37,13 @@ def ship_run(
     dtype: str = "float16",
     progress: bool = True,
     picture: bool = True,
+    until: int | None = None,
 ) -> dict[str, Any]:
     """Copy a finished (or partial) online run's actors and curve to ``dest`` (see the module
     docstring); returns the shipped ``curve.json`` document. ``picture`` also draws the curve
-    to ``curve.png`` (needs matplotlib). ``dest`` is replaced atomically (written beside it,
-    then renamed)."""
+    to ``curve.png`` (needs matplotlib). ``until`` ships only the actors up to that many env
+    steps (the run's later points stay in ``trainer_points``). ``dest`` is replaced atomically
+    (written beside it, then renamed)."""
     import gymnasium as gym
 
     import laeo_data  # noqa: F401  (registers the LAEO envs)
@@ -56,7 +58,10 @@ def ship_run(
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / ACTORS_DIR).mkdir(parents=True)
     points = []
-    for point in tqdm(doc["points"], desc=f"ship {run_dir.name}", disable=not progress):
+    chosen = [p for p in doc["points"] if until is None or p["env_steps"] <= until]
+    if not chosen:
+        raise ValueError(f"{run_dir}: no evaluation point at or before {until} env steps")
+    for point in tqdm(chosen, desc=f"ship {run_dir.name}", disable=not progress):
         src = run_dir / point["policy"]
         with np.load(src, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -102,8 +107,9 @@ def ship_run(
         "points": points,
         "trainer_points": doc["points"],
         "timing": doc["timing"],
-        "env_steps": doc["points"][-1]["env_steps"],
-        "grad_steps": doc["points"][-1]["grad_steps"],
+        "env_steps": chosen[-1]["env_steps"],
+        "grad_steps": chosen[-1]["grad_steps"],
+        "run_env_steps": doc["points"][-1]["env_steps"],
     }
     (tmp / CURVE_NAME).write_text(json.dumps(shipped, indent=1) + "\n")
     if picture:
