@@ -160,7 +160,7 @@ class PolicyBehaviour:
         return (*NOISE_PARAMS, "checkpoint", "checkpoint_env_steps")
 
     #: ``policy_params`` columns that name a mixture component (the checkpoint): the stream
-    #: fingerprint rolls out one episode of each (laeo_data.fingerprint).
+    #: fingerprint rolls out one episode of each drawn in its scan (laeo_data.fingerprint).
     component_columns = (len(NOISE_PARAMS), len(NOISE_PARAMS) + 1)
 
     def shares(self) -> np.ndarray:

@@ -45,9 +45,15 @@ def test_fingerprinted_episodes_cover_both_ends_of_every_noise_range(name):
         assert params[:, column].min() - lo < 0.05 * span, (name, column)
         assert hi - params[:, column].max() < 0.05 * span, (name, column)
     model = recipes.policy_model(recipe)
-    if "checkpoint" in model.param_names:  # v2: one episode of every emulated checkpoint
+    if "checkpoint" in model.param_names:  # one episode of every checkpoint the scan draws
         column = model.param_names.index("checkpoint")
-        assert set(params[:, column]) == set(range(len(model.checkpoints))), name
+        scan = min(recipe.stream.episodes, fingerprint.SCAN_EPISODES)
+        drawn = {recipe_noise_draw(recipe, i)[column] for i in range(scan)}
+        if len(model.checkpoints) <= fingerprint.MAX_COMPONENTS:
+            assert drawn == set(range(len(model.checkpoints))), name  # v2: every one
+        # v3 runs have more checkpoints than the scanned episodes may draw; each actor file's
+        # sha256 is in the build's metadata (behaviour_actors_sha256) whether or not drawn
+        assert set(params[:, column]) == drawn, name
 
 
 def recipe_noise_draw(recipe: recipes.Recipe, index: int) -> np.ndarray:
