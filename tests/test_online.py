@@ -500,14 +500,20 @@ def _shipped_actors() -> list:
     ]
 
 
+_AGENTS: dict = {}  # one agent (and its compiled act) per actor shape
+
+
 def _jax_params_from_npz(policy: NpzPolicy):
     """The online agent with the npz file's actor weights and goal (the trainer's layout)."""
     from laeo_algo.online.agent import OnlineGCRLAgent
 
     widths = tuple(int(k.shape[1]) for k in policy.kernels[:-1])
-    cfg = PRESETS["small"].agent.replace(actor_hidden=widths, critic_hidden=(8,), repr_dim=4)
-    agent = OnlineGCRLAgent(cfg, DataSpec((policy.obs_dim,), policy.action_dim, False, 1))
-    params = agent.init(jax.random.PRNGKey(0)).params
+    shape = (widths, policy.obs_dim, policy.action_dim)
+    if shape not in _AGENTS:
+        cfg = PRESETS["small"].agent.replace(actor_hidden=widths, critic_hidden=(8,), repr_dim=4)
+        agent = OnlineGCRLAgent(cfg, DataSpec((policy.obs_dim,), policy.action_dim, False, 1))
+        _AGENTS[shape] = (agent, agent.init(jax.random.PRNGKey(0)).params)
+    agent, params = _AGENTS[shape]
     actor = jax.device_get(params["actor"])
     mlp = actor["params"]["MLP_0"]
     names = sorted(mlp, key=lambda k: int(k.split("_")[1]))
