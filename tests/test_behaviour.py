@@ -8,6 +8,7 @@ import pytest
 from laeo_data import build as builder
 from laeo_data import collect, recipes
 from laeo_data.behaviour import BehaviourModel
+from laeo_data.policy_behaviour import PolicyBehaviour
 
 SPEC = {
     "checkpoints": [
@@ -135,11 +136,15 @@ def test_collected_episodes_record_the_checkpoint_and_are_reproducible():
 
 def test_v2_recipes_use_the_behaviour_model_and_keep_v1_frozen():
     for name in ("fetch_push_medium", "fetch_reach_hard", "sawyer_drawer_close_medium"):
-        assert recipes.versions(name) == [1, 2]
-        latest, v1 = recipes.get_recipe(name), recipes.get_recipe(name, 1)
-        assert latest.version == 2 and latest.behaviour and not latest.noise
+        assert recipes.versions(name)[:2] == [1, 2]
+        v2, v1 = recipes.get_recipe(name, 2), recipes.get_recipe(name, 1)
+        assert v2.behaviour and not v2.noise
         assert v1.noise and not v1.behaviour
-        assert isinstance(recipes.policy_model(latest), BehaviourModel)
+        assert isinstance(recipes.policy_model(v2), BehaviourModel)
+    for name in ("fetch_reach_hard", "sawyer_drawer_close_medium"):  # v3: saved actors
+        latest = recipes.get_recipe(name)
+        assert latest.version == 3 and latest.behaviour["kind"] == "policy"
+        assert isinstance(recipes.policy_model(latest), PolicyBehaviour)
     image = recipes.get_recipe("fetch_push_image_0.1x")
     assert recipes.render_source(image).version == 2
     assert recipes.render_source(recipes.get_recipe("fetch_push_image_0.1x", 1)).version == 1
@@ -152,7 +157,7 @@ def test_recording_measurements_keeps_a_v2_builds_content_hash(tmp_path):
 
     from laeo_data import format as fmt
 
-    raw = copy.deepcopy(recipes.get_recipe("fetch_reach_medium_small").raw)
+    raw = copy.deepcopy(recipes.get_recipe("fetch_reach_medium_small", 2).raw)
     raw.update(episodes=4, success_band=None)
     first = builder.build(recipes.parse_recipe(raw), root=tmp_path / "a", progress=False, workers=1)
     raw.update(measured_success_rate=0.5, measured_by="a test", calibration="re-measured")
