@@ -516,10 +516,10 @@ def test_recipe_names_build_hook(tmp_path, monkeypatch):
     fake = types.SimpleNamespace(
         known_names=lambda: ["fetch_fake"],
         versions=lambda n: [1] if n == "fetch_fake" else [],
-        build=build,
         get_recipe=lambda n: types.SimpleNamespace(version=1),
     )
     monkeypatch.setattr(hub, "recipes", fake)
+    monkeypatch.setattr(hub, "builder", types.SimpleNamespace(build=build))
     with pytest.raises(DatasetError, match="laeo-data build fetch_fake"):
         laeo_data.load("fetch_fake", build=False, quiet=True)
     with pytest.raises(DatasetError, match="fetch_fake"):
@@ -543,9 +543,9 @@ def test_a_name_means_its_latest_recipe_version(tmp_path, monkeypatch, capsys):
     fake = types.SimpleNamespace(
         known_names=lambda: ["versioned"],
         versions=lambda n: [1, 2] if n == "versioned" else [],
-        build=build,
     )
     monkeypatch.setattr(hub, "recipes", fake)
+    monkeypatch.setattr(hub, "builder", types.SimpleNamespace(build=build))
     write(paths.dataset_path("versioned", 1))
     capsys.readouterr()
     ds = laeo_data.load("versioned")
