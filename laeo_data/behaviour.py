@@ -70,8 +70,54 @@ class Checkpoint:
         return c
 
 
+def parse_noise_ranges(spec: dict[str, Any], where: str) -> dict[str, tuple[float, float]]:
+    """The per-episode noise ranges (:data:`NOISE_PARAMS`) of a behaviour section, validated;
+    ``where`` starts each error message (``"behaviour"``, ``"policy behaviour"``)."""
+    ranges = {}
+    for key in NOISE_PARAMS:
+        lo, hi = (float(v) for v in spec.get(key, (0.0, 0.0)))
+        if not 0.0 <= lo <= hi:
+            raise ValueError(f"{where} {key}={[lo, hi]} must satisfy 0 <= low <= high")
+        ranges[key] = (lo, hi)
+    if ranges["noise_correlation"][1] >= 1.0:
+        raise ValueError(f"{where} noise_correlation must stay below 1")
+    return ranges
+
+
+class CheckpointMixture:
+    """What the checkpoint behaviour models share (v2 emulated, v3 saved actors): each
+    episode picks one of ``checkpoints`` by its ``share`` and draws its noise levels uniformly
+    from the ranges ``gaussian_std``, ``random_action_prob``, ``noise_correlation``."""
+
+    checkpoints: tuple[Any, ...]
+    gaussian_std: tuple[float, float]
+    random_action_prob: tuple[float, float]
+    noise_correlation: tuple[float, float]
+
+    def shares(self) -> np.ndarray:
+        """Each checkpoint's probability of being an episode's."""
+        return self._shares.copy()
+
+    @cached_property
+    def _shares(self) -> np.ndarray:
+        weights = np.array([c.share for c in self.checkpoints], dtype=np.float64)
+        return weights / weights.sum()
+
+    def continuous_ranges(self) -> dict[int, tuple[float, float]]:
+        """``policy_params`` column -> (low, high) of every per-episode noise range."""
+        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
+        return {i: r for i, r in enumerate(ranges) if r[1] > r[0]}
+
+    def draw_checkpoint_and_noise(self, rng: np.random.Generator) -> tuple[int, np.ndarray]:
+        """One episode's checkpoint index, then its noise levels (in this order from ``rng``)."""
+        which = int(np.searchsorted(np.cumsum(self._shares), rng.random(), side="right"))
+        which = min(which, len(self.checkpoints) - 1)
+        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
+        return which, np.array([rng.uniform(lo, hi) for lo, hi in ranges], dtype=np.float64)
+
+
 @dataclass(frozen=True)
-class BehaviourModel:
+class BehaviourModel(CheckpointMixture):
     """Emulated checkpoints around a scripted expert (recipes v2); see the module docstring."""
 
     checkpoints: tuple[Checkpoint, ...]
@@ -102,14 +148,7 @@ class BehaviourModel:
         dims = tuple(int(d) for d in spec["motion_dims"])
         if not dims or len(set(dims)) != len(dims) or min(dims) < 0:
             raise ValueError(f"behaviour motion_dims must be distinct action indices, got {dims}")
-        ranges = {}
-        for key in NOISE_PARAMS:
-            lo, hi = (float(v) for v in spec.get(key, (0.0, 0.0)))
-            if not 0.0 <= lo <= hi:
-                raise ValueError(f"behaviour {key}={[lo, hi]} must satisfy 0 <= low <= high")
-            ranges[key] = (lo, hi)
-        if ranges["noise_correlation"][1] >= 1.0:
-            raise ValueError("behaviour noise_correlation must stay below 1")
+        ranges = parse_noise_ranges(spec, "behaviour")
         persistence = float(spec.get("direction_persistence", 0.0))
         scale = float(spec.get("error_scale", 1.0))
         if not 0.0 <= persistence <= 1.0 or not scale >= 0.0:
@@ -178,20 +217,6 @@ class BehaviourModel:
             )
         return np.asarray(rows, dtype=np.float64)
 
-    def shares(self) -> np.ndarray:
-        """Each checkpoint's probability of being an episode's."""
-        return self._shares.copy()
-
-    @cached_property
-    def _shares(self) -> np.ndarray:
-        weights = np.array([c.share for c in self.checkpoints], dtype=np.float64)
-        return weights / weights.sum()
-
-    def continuous_ranges(self) -> dict[int, tuple[float, float]]:
-        """``policy_params`` column -> (low, high) of every per-episode noise range."""
-        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
-        return {i: r for i, r in enumerate(ranges) if r[1] > r[0]}
-
     # ----------------------------------------------------------------------------------------
     # Per-episode draws (the collection API shared with NoiseSchedule).
 
@@ -210,10 +235,7 @@ class BehaviourModel:
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         """One episode's ``policy_params`` (:attr:`param_names`): its noise levels, then its
         checkpoint's fixed parameters."""
-        which = int(np.searchsorted(np.cumsum(self._shares), rng.random(), side="right"))
-        which = min(which, len(self.checkpoints) - 1)
-        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
-        noise = np.array([rng.uniform(lo, hi) for lo, hi in ranges], dtype=np.float64)
+        which, noise = self.draw_checkpoint_and_noise(rng)
         return np.concatenate([noise, self._checkpoint_params[which]])
 
 

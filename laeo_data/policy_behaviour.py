@@ -29,14 +29,13 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from laeo_data import paths
-from laeo_data.behaviour import NOISE_PARAMS
+from laeo_data.behaviour import NOISE_PARAMS, CheckpointMixture, parse_noise_ranges
 from laeo_data.policy_npz import NpzPolicy, PolicyFileError
 
 #: Actor files of a run: ``actors/env<steps, 9 digits>.npz`` (the online trainer's names).
@@ -90,7 +89,7 @@ class PolicyCheckpoint:
 
 
 @dataclass(frozen=True)
-class PolicyBehaviour:
+class PolicyBehaviour(CheckpointMixture):
     """Rollouts of saved npz actors (recipes v3); see the module docstring."""
 
     checkpoints: tuple[PolicyCheckpoint, ...]
@@ -141,14 +140,7 @@ class PolicyBehaviour:
             raise ValueError("policy behaviour needs actor 'files' or a 'run' with a 'window'")
         if len(checkpoints) > 256:
             raise ValueError(f"policy behaviour: {len(checkpoints)} checkpoints, at most 256")
-        ranges = {}
-        for key in NOISE_PARAMS:
-            lo, hi = (float(v) for v in spec.get(key, (0.0, 0.0)))
-            if not 0.0 <= lo <= hi:
-                raise ValueError(f"policy behaviour {key}={[lo, hi]} must satisfy 0 <= low <= high")
-            ranges[key] = (lo, hi)
-        if ranges["noise_correlation"][1] >= 1.0:
-            raise ValueError("policy behaviour noise_correlation must stay below 1")
+        ranges = parse_noise_ranges(spec, "policy behaviour")
         options = spec.get("reset_options", {})
         if not isinstance(options, dict) or not all(isinstance(k, str) for k in options):
             raise ValueError(f"policy behaviour reset_options must be a dict, got {options!r}")
@@ -163,26 +155,9 @@ class PolicyBehaviour:
     #: fingerprint rolls out one episode of each drawn in its scan (laeo_data.fingerprint).
     component_columns = (len(NOISE_PARAMS), len(NOISE_PARAMS) + 1)
 
-    def shares(self) -> np.ndarray:
-        """Each checkpoint's probability of being an episode's."""
-        return self._shares.copy()
-
-    @cached_property
-    def _shares(self) -> np.ndarray:
-        weights = np.array([c.share for c in self.checkpoints], dtype=np.float64)
-        return weights / weights.sum()
-
-    def continuous_ranges(self) -> dict[int, tuple[float, float]]:
-        """``policy_params`` column -> (low, high) of every per-episode noise range."""
-        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
-        return {i: r for i, r in enumerate(ranges) if r[1] > r[0]}
-
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         """One episode's ``policy_params``: its noise levels, its checkpoint and env steps."""
-        which = int(np.searchsorted(np.cumsum(self._shares), rng.random(), side="right"))
-        which = min(which, len(self.checkpoints) - 1)
-        ranges = (self.gaussian_std, self.random_action_prob, self.noise_correlation)
-        noise = [rng.uniform(lo, hi) for lo, hi in ranges]
+        which, noise = self.draw_checkpoint_and_noise(rng)
         return np.array([*noise, which, self.checkpoints[which].env_steps], dtype=np.float64)
 
     def episode(

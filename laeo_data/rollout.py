@@ -275,13 +275,15 @@ def collect_episodes(
     Any subset can be collected on its own (every episode has its own seed stream); the
     fingerprint check (:mod:`laeo_data.fingerprint`) uses this to rebuild a few episodes.
     """
+    saved_actors = isinstance(noise, PolicyBehaviour)
+    if saved_actors:  # once per call: every checkpoint's actor must fit the env
+        noise.check_env(env.observation_space.shape[0], env.action_space.shape[0])
     episodes = []
     for index in indices:
         reset_seed, rng = episode_streams(seed, index)
         params, bias, transform = noise.episode(rng, env.action_space.shape[0])
         actor, options = None, None
-        if isinstance(noise, PolicyBehaviour):
-            noise.check_env(env.observation_space.shape[0], env.action_space.shape[0])
+        if saved_actors:
             actor, options = noise.actor(params), dict(noise.reset_options) or None
         episodes.append(
             rollout(

@@ -18,7 +18,6 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm.auto import tqdm
 
 from laeo_algo.evaluate import evaluate
@@ -62,22 +61,17 @@ def ship_run(
     if not chosen:
         raise ValueError(f"{run_dir}: no evaluation point at or before {until} env steps")
     for point in tqdm(chosen, desc=f"ship {run_dir.name}", disable=not progress):
-        src = run_dir / point["policy"]
-        with np.load(src, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        meta = json.loads(str(arrays["meta"]))
-        n = sum(1 for k in arrays if k.startswith("hidden_kernel_"))
-        kernels = [arrays[f"hidden_kernel_{i}"] for i in range(n)] + [arrays["out_kernel"]]
-        biases = [arrays[f"hidden_bias_{i}"] for i in range(n)] + [arrays["out_bias"]]
+        # The reader's float32 copy of float32 or float16 weights is exact.
+        source = NpzPolicy.load(run_dir / point["policy"])
         target = tmp / point["policy"]
-        meta = {k: v for k, v in meta.items() if k not in ("format", "version")}
+        meta = {k: v for k, v in source.meta.items() if k not in ("format", "version")}
         save_policy(
             target,
-            kernels,
-            biases,
-            obs_mean=arrays["obs_mean"],
-            obs_std=arrays["obs_std"],
-            goal=arrays["goal"],
+            list(source.kernels),
+            list(source.biases),
+            obs_mean=source.obs_mean,
+            obs_std=source.obs_std,
+            goal=source.goal,
             meta={**meta, "shipped_dtype": dtype},
             dtype=dtype,
         )
