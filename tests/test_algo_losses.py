@@ -14,6 +14,8 @@ from laeo_algo.agents.laeo import LAEOAgent, critic_loss_from_logits, q_values
 from laeo_algo.networks import ConvTorso, TanhGaussian
 from laeo_algo.registry import get_config
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 @functools.lru_cache
 def _agent(
@@ -69,6 +71,7 @@ def _np_heads(params: dict, name: str, x: np.ndarray, heads: int) -> list[np.nda
     ]
 
 
+@pytest.mark.slow
 def test_critic_loss_matches_numpy() -> None:
     agent = _agent()
     state = _init(agent)
@@ -91,6 +94,7 @@ def test_critic_loss_matches_numpy() -> None:
     assert float(metrics["critic_loss"]) == float(loss)
 
 
+@pytest.mark.slow
 def test_critic_loss_known_value() -> None:
     # logits 0 everywhere -> log 2; perfect separation -> ~0.
     assert float(critic_loss_from_logits(jnp.zeros((2, 4, 4)))) == pytest.approx(
@@ -100,6 +104,7 @@ def test_critic_loss_known_value() -> None:
     assert float(critic_loss_from_logits(big[None])) < 1e-10
 
 
+@pytest.mark.slow
 def test_logsumexp_variant_equals_definition() -> None:
     agent = _agent("logsumexp", n_ex=7)
     state = _init(agent)
@@ -120,6 +125,7 @@ def test_logsumexp_variant_equals_definition() -> None:
     np.testing.assert_allclose(np.asarray(q), want, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_jensen_variant_equals_definition() -> None:
     agent = _agent("jensen", n_ex=7)
     state = _init(agent)
@@ -132,6 +138,7 @@ def test_jensen_variant_equals_definition() -> None:
     np.testing.assert_allclose(np.asarray(q), want, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["jensen", "logsumexp"])
 def test_actor_loss_gives_no_critic_gradient(variant: str) -> None:
     agent = _agent(variant)
@@ -156,6 +163,7 @@ def test_actor_loss_gives_no_critic_gradient(variant: str) -> None:
     assert any(float(jnp.abs(x).max()) > 0 for x in jax.tree_util.tree_leaves(ga))
 
 
+@pytest.mark.slow
 def test_update_critic_grads_equal_pure_critic_loss_grads() -> None:
     # The joint backward pass must give the critic exactly its NCE gradient.
     agent = _agent()
@@ -177,6 +185,7 @@ def test_update_critic_grads_equal_pure_critic_loss_grads() -> None:
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_actor_loss_formula() -> None:
     agent = _agent("jensen")
     state = _init(agent)
@@ -205,6 +214,7 @@ def test_tanh_gaussian_log_prob_and_saturation() -> None:
     assert s.shape == (1, 2) and float(jnp.abs(s).max()) < 1
 
 
+@pytest.mark.slow
 def test_actor_min_std() -> None:
     agent = _agent()
     state = _init(agent)
@@ -212,6 +222,7 @@ def test_actor_min_std() -> None:
     assert float(dist.std.min()) >= 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("layers", [((32, 8, 4), (64, 4, 2), (64, 3, 1)), ((8, 3, 2), (4, 5, 1))])
 def test_im2col_torso_equals_xla_conv(layers) -> None:
     x = jax.random.randint(jax.random.PRNGKey(0), (3, 64, 64, 3), 0, 256).astype(jnp.uint8)
@@ -226,6 +237,7 @@ def test_im2col_torso_equals_xla_conv(layers) -> None:
     np.testing.assert_allclose(np.asarray(y1), np.asarray(y2), rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_image_critic_shares_one_torso() -> None:
     cfg = get_config(
         "small", critic_hidden=(16,), repr_dim=8, actor_hidden=(16,), conv_layers=((4, 4, 2),)

@@ -14,6 +14,8 @@ from algo_helpers import GOAL, PointEnv, point_dataset
 
 import laeo_algo
 
+pytestmark = pytest.mark.slow  # the whole module: trains an agent on the point MDP
+
 
 @pytest.fixture(scope="module")
 def trained():

@@ -17,6 +17,8 @@ from laeo_algo.agents.base import (
 )
 from laeo_data.dataset import SuccessExamples, concat_episodes
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def _split(lengths: list[int], seed: int = 0):
     rng = np.random.default_rng(seed)
@@ -99,12 +101,14 @@ def test_batch_futures_same_episode_and_law() -> None:
     assert np.any(k == m)
 
 
+@pytest.mark.slow
 def test_rows_from_distinct_episodes() -> None:
     data, _ = _data([30] * 500)
     b = sample_batch(jax.random.PRNGKey(0), data, 256, 0.99, True)
     assert len(np.unique(np.asarray(b.episode))) == 256
 
 
+@pytest.mark.slow
 def test_start_index_uniform_over_transitions() -> None:
     # With replacement the start is exactly uniform over transitions: long episodes proportionally
     # more often.
@@ -119,12 +123,14 @@ def test_start_index_uniform_over_transitions() -> None:
     assert abs(frac_long - 0.8) < 0.02
 
 
+@pytest.mark.slow
 def test_fewer_episodes_than_batch_falls_back_to_replacement() -> None:
     data, _ = _data([10] * 8)
     b = sample_batch(jax.random.PRNGKey(0), data, 64, 0.99, True)
     assert np.asarray(b.episode).shape == (64,)
 
 
+@pytest.mark.slow
 def test_transition_next_state_is_the_next_step_of_the_same_episode() -> None:
     lengths = [1, 2, 30, 7] * 25
     data, _ = _data(lengths)

@@ -13,6 +13,9 @@ from laeo_algo.checkpoint import read_checkpoint
 from laeo_algo.errors import RunError
 from laeo_algo.train import NonFiniteLossError, train_loop
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 TINY = laeo_algo.get_config(
     "small",
     critic_hidden=(32, 32),
@@ -38,6 +41,7 @@ def _leaves(agent):
     )
 
 
+@pytest.mark.slow
 def test_resume_is_bit_for_bit(ds, tmp_path) -> None:
     full = laeo_algo.fit(
         ds,
@@ -86,6 +90,7 @@ def test_resume_is_bit_for_bit(ds, tmp_path) -> None:
         )
 
 
+@pytest.mark.slow
 def test_load_agent_roundtrip(ds, tmp_path) -> None:
     agent = laeo_algo.fit(ds, TINY, steps=10, checkpoint_dir=tmp_path, eval_every=0, progress=False)
     loaded = laeo_algo.load_agent(tmp_path)
@@ -99,6 +104,7 @@ def test_load_agent_roundtrip(ds, tmp_path) -> None:
     assert np.ndim(agent.critic(obs[0], agent.act(obs[0]), ex[0])) == 0
 
 
+@pytest.mark.slow
 def test_nan_guard_keeps_last_good_checkpoint(ds, tmp_path) -> None:
     agent = laeo_algo.fit(ds, TINY, steps=20, checkpoint_dir=tmp_path, eval_every=0, progress=False)
     before = (tmp_path / "checkpoint.msgpack").read_bytes()
@@ -121,6 +127,7 @@ def test_nan_guard_keeps_last_good_checkpoint(ds, tmp_path) -> None:
     assert read_checkpoint(tmp_path)[1]["step"] == 20
 
 
+@pytest.mark.slow
 def test_image_dataset_trains_and_acts(tmp_path) -> None:
     ds = point_dataset(seed=2, episodes=30, horizon=10, images=True, n_examples=8)
     cfg = TINY.replace(actor_variant="logsumexp", conv_impl="im2col")
@@ -132,6 +139,7 @@ def test_image_dataset_trains_and_acts(tmp_path) -> None:
     assert laeo_algo.load_agent(tmp_path).spec.is_image
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["laeo", "bc"])
 def test_memory_mapped_frames_stay_on_the_host_and_train_identically(tmp_path, method) -> None:
     import laeo_data
@@ -172,6 +180,7 @@ def test_memory_mapped_frames_stay_on_the_host_and_train_identically(tmp_path, m
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_num_success_examples_selectable(ds) -> None:
     agent = laeo_algo.fit(ds, TINY, steps=10, num_success_examples=1, eval_every=0, progress=False)
     assert agent.spec.num_examples == 1
@@ -179,6 +188,7 @@ def test_num_success_examples_selectable(ds) -> None:
         laeo_algo.fit(ds, TINY, steps=10, num_success_examples=999, eval_every=0, progress=False)
 
 
+@pytest.mark.slow
 def test_periodic_eval_and_progress(ds) -> None:
     agent = laeo_algo.fit(
         ds, TINY, steps=20, eval_every=10, eval_env=PointEnv(10), eval_episodes=2, progress=True
@@ -257,6 +267,7 @@ def test_cli_eval(ds, tmp_path, capsys) -> None:
     assert "success_rate" in out and (tmp_path / "r.json").exists()
 
 
+@pytest.mark.slow
 def test_fit_without_config_picks_the_preset_by_backend(ds, capsys, monkeypatch) -> None:
     from laeo_algo import api
 

@@ -17,6 +17,8 @@ from test_format import write
 from laeo_algo import cli as algo_cli
 from laeo_data import cli as data_cli
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def run(main, argv: list[str], capsys) -> tuple[int, str, str]:
     """Exit status, stdout and stderr of one in-process CLI call."""
@@ -266,6 +268,7 @@ def test_laeo_debug_shows_the_traceback(tmp_path, capsys):
     assert err.strip().splitlines()[-1].startswith("laeo eval: error:")
 
 
+@pytest.mark.slow
 def test_console_scripts_exit_with_the_status(tmp_path):
     """The installed entry points pass main()'s return value to the shell."""
     import subprocess

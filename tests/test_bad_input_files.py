@@ -23,6 +23,9 @@ import laeo_data
 from laeo_data import format as fmt
 from laeo_data.dataset import DatasetError
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 LOADERS: dict[str, Callable[[Path], object]] = {
     "eager": lambda p: laeo_data.load(p, lazy=False, quiet=True),
     "chunked": lambda p: laeo_data.load(p, lazy="chunked", quiet=True),

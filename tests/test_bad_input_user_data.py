@@ -16,6 +16,8 @@ from test_format import assert_split_equal
 import laeo_data
 from laeo_data.dataset import DatasetError, SuccessExamples, concat_episodes
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def episodes(n: int = 6, *, seed: int = 0, image: bool = True, t: int = 5) -> list[dict]:
     """Hand-made point-mass episodes with every optional key."""

@@ -17,6 +17,8 @@ from laeo_algo.agents.oril import bce_loss
 from laeo_algo.agents.purl import pu_loss
 from laeo_algo.registry import AGENTS, CONFIG_CLASSES, METHODS, get_config
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def _fit(ds, method: str, steps: int = 20, **kw):
     cfg = kw.pop("config", None) or tiny(method)
@@ -122,6 +124,7 @@ def test_presets_are_the_documented_values_for_every_method() -> None:
 
 
 # --------------------------------------------------------------------------- learned reward
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["oril", "purl"])
 def test_learned_reward_ranks_success_above_failures(method) -> None:
     data = point_dataset(seed=3, episodes=100, horizon=20, n_examples=20)
@@ -140,6 +143,7 @@ def test_learned_reward_ranks_success_above_failures(method) -> None:
     assert np.mean(ex) > np.mean(failed) + 1.0
 
 
+@pytest.mark.slow
 def test_td_target_uses_learned_reward_not_the_oracle(ds) -> None:
     # Data that carries the oracle flags, INVERTED: the ORIL target must ignore them.
     cfg = tiny("oril", policy_noise=0.0)  # no smoothing noise, so the target is computable here
@@ -166,6 +170,7 @@ def test_td_target_uses_learned_reward_not_the_oracle(ds) -> None:
     np.testing.assert_array_equal(np.asarray(ro_h), 1.0 - np.asarray(ro_i))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["laeo", "gcrl", "bc", "oril", "purl"])
 def test_only_the_oracle_reads_success(ds, method) -> None:
     # Removing or inverting the oracle flags changes nothing bit-for-bit for the other methods.
@@ -176,6 +181,7 @@ def test_only_the_oracle_reads_success(ds, method) -> None:
     assert device_data(ds.train, ds.success_examples, use_images=False).success is None
 
 
+@pytest.mark.slow
 def test_oracle_requires_and_uses_success(ds) -> None:
     assert AGENTS["td3bc_oracle"].needs_success
     with pytest.raises(ValueError, match="success"):
@@ -203,6 +209,7 @@ def test_bc_success_trains_on_the_succeeding_episodes_only(ds) -> None:
 
 
 # --------------------------------------------------------------------------- TD3+BC mechanics
+@pytest.mark.slow
 def test_policy_delay_and_targets(ds) -> None:
     impl = AGENTS["oril"](tiny("oril"), DataSpec((2,), 2, False, 10))
     data = device_data(ds.train, ds.success_examples, use_images=False)
@@ -229,6 +236,7 @@ def test_policy_delay_and_targets(ds) -> None:
 
 
 # --------------------------------------------------------------------------- GCRL averaging
+@pytest.mark.slow
 @pytest.mark.parametrize("average", ["policy", "pre_tanh"])
 def test_gcrl_averaged_policy_is_a_valid_action(ds, average) -> None:
     agent = _fit(ds, "gcrl", config=tiny("gcrl", goal_average=average))
@@ -249,6 +257,7 @@ def test_gcrl_averaged_policy_is_a_valid_action(ds, average) -> None:
 
 
 # --------------------------------------------------------------------------- end to end
+@pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 def test_every_method_trains_evaluates_resumes_and_loads(ds, method, tmp_path) -> None:
     full = _fit(ds, method, steps=40, seed=2)
@@ -269,6 +278,7 @@ def test_every_method_trains_evaluates_resumes_and_loads(ds, method, tmp_path) -
     assert all(np.isfinite(v) for k, v in full.log.metrics[-1].items() if "loss" in k)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["gcrl", "oril"])  # (BC's actor is LAEO's: tested there)
 def test_image_datasets(method) -> None:
     data = point_dataset(seed=2, episodes=30, horizon=10, images=True, n_examples=8)
@@ -278,6 +288,7 @@ def test_image_datasets(method) -> None:
     assert a.shape == (3, 2) and np.all(np.abs(a) <= 1)
 
 
+@pytest.mark.slow
 def test_cli_train_method(ds, tmp_path, monkeypatch) -> None:
     import laeo_data
     from laeo_algo import cli
@@ -323,6 +334,7 @@ def _fixed_transitions(spec: DataSpec, b: int = 16, seed: int = 0):
     )
 
 
+@pytest.mark.slow
 def test_td3bc_actor_loss_on_a_fixed_batch() -> None:
     """-(alpha / mean|Q|) mean Q(s, pi(s)) + mean (pi(s) - a)^2, Q the first critic head."""
     spec = DataSpec((3,), 2, False, 4)
@@ -352,6 +364,7 @@ def test_td3bc_actor_loss_on_a_fixed_batch() -> None:
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_gcrl_actor_loss_on_a_fixed_batch() -> None:
     """lambda NLL(a | s, g) - (1 - lambda) min_h f_h(s, a~pi(.|s, g), g), g the batch future."""
     from laeo_algo.agents.base import Batch

@@ -10,6 +10,9 @@ from laeo_data import collect, recipes
 from laeo_data.behaviour import BehaviourModel
 from laeo_data.policy_behaviour import PolicyBehaviour
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 SPEC = {
     "checkpoints": [
         {"share": 0.5, "bias": 1.0, "gain": 0.5},

@@ -13,6 +13,9 @@ from algo_helpers import PointEnv, point_dataset
 import laeo_algo
 from laeo_algo.cem import CEMConfig, CEMPolicy, cem_maximize, folded_scorer, population_score
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 PAPER = CEMConfig()  # 10 rounds, population 10,000, elites 2,000, cov 2 I
 
 
@@ -98,6 +101,7 @@ def agent():
     return laeo_algo.fit(ds, TINY, steps=20, eval_every=0, progress=False), ds
 
 
+@pytest.mark.slow
 def test_population_score_matches_agent_critic(agent) -> None:
     ag, ds = agent
     obs, ex = ds.train.observations[3], ds.success_examples.observations[0]
@@ -113,6 +117,7 @@ def test_population_score_matches_agent_critic(agent) -> None:
     )
 
 
+@pytest.mark.slow
 def test_folded_score_equals_apply_score(agent) -> None:
     """The folded scorer is the same function: exact in f32, within bf16 rounding in bf16."""
     ag, ds = agent
@@ -130,6 +135,7 @@ def test_folded_score_equals_apply_score(agent) -> None:
     assert np.corrcoef(bf16, ref)[0, 1] > 0.999
 
 
+@pytest.mark.slow
 def test_cem_paths_pick_nearby_actions(agent) -> None:
     ag, ds = agent
     ex, obs = ds.success_examples.observations[0], ds.train.observations[0]
@@ -141,6 +147,7 @@ def test_cem_paths_pick_nearby_actions(agent) -> None:
     assert np.all(np.isfinite(acts[2])) and np.all(np.abs(acts[2]) <= 1)
 
 
+@pytest.mark.slow
 def test_cem_policy_in_evaluate(agent) -> None:
     ag, ds = agent
     cfg = CEMConfig(iterations=3, population=256, elites=32)

@@ -15,6 +15,9 @@ from test_format import write
 from laeo_algo import cli as algo_cli
 from laeo_data import cli as data_cli
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

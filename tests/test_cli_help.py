@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 # Runs the CLI the way ``python -m laeo_algo.cli ARGS`` does, then reports whether any JAX
 # module (or flax/optax, which import it) was loaded.
 _PROBE = """

@@ -14,6 +14,9 @@ from laeo_algo import cli as algo_cli
 from laeo_data import cli as data_cli
 from laeo_data.pictures import BORDER, FAILURE_RGB, NEUTRAL_RGB, SUCCESS_RGB, mark
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 SMALL = "fetch_push_medium_small"
 
 
@@ -38,6 +41,7 @@ def small_root(build_small, monkeypatch, tmp_path):
     return path.parent
 
 
+@pytest.mark.slow  # builds datasets
 def test_filmstrip_of_a_small_state_set(small_root, tmp_path, capsys):
     import laeo_data
 
@@ -68,6 +72,7 @@ def test_filmstrip_of_a_small_state_set(small_root, tmp_path, capsys):
             assert _colour_near(last_tile_corner, FAILURE_RGB)
 
 
+@pytest.mark.slow  # builds datasets
 def test_eval_video_marks_each_episode(small_root, tmp_path, capsys):
     import imageio.v3 as iio
 
@@ -95,6 +100,7 @@ def test_eval_video_marks_each_episode(small_root, tmp_path, capsys):
     assert f"video: {video} (102 frames of 268x284" in text
 
 
+@pytest.mark.slow  # builds datasets
 def test_export_minari_records_the_env_spec(small_root, capsys):
     minari = pytest.importorskip("minari")
     status, text, err = run(data_cli.main, ["export-minari", SMALL], capsys)

@@ -19,6 +19,9 @@ from test_format import write
 from laeo_algo import cli as algo_cli
 from laeo_algo.metrics import MetricsStream, read_metrics
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 #: Tiny networks through --set, so CLI trainings take seconds.
 TINY = [
     *("--set", "critic_hidden=32,32", "--set", "actor_hidden=32,32"),

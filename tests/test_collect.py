@@ -9,6 +9,9 @@ import laeo_data  # noqa: F401  registers the envs
 from laeo_data import collect
 from laeo_data import shards as shard_module
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 NOISE = collect.NoiseSchedule.from_dict(
     {
         "gaussian_std": [0.0, 1.0],
@@ -27,6 +30,7 @@ def _jobs(episodes: int, shard: int, seed: int = 3) -> list[collect.ShardJob]:
     ]
 
 
+@pytest.mark.slow
 def test_same_seed_same_arrays_whatever_the_sharding_and_workers(tmp_path):
     one = collect.concat_shards(
         collect.run_shards(_jobs(6, 6), tmp_path / "a", workers=1, progress=False)
@@ -173,6 +177,7 @@ def test_a_process_reuses_its_env_across_shards_and_the_data_do_not_change(tmp_p
             np.testing.assert_array_equal(one[key], other[key], err_msg=key)
 
 
+@pytest.mark.slow
 def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatch):
     pools = []
     real = collect._new_pool

@@ -22,6 +22,8 @@ from laeo_algo.agents.laeo import (
 from laeo_algo.diagnostics import roc_auc
 from laeo_algo.registry import get_config
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def _np_softmax(x: np.ndarray) -> np.ndarray:
     e = np.exp(x - x.max(axis=-1, keepdims=True))

@@ -37,6 +37,9 @@ from laeo_algo.evaluate import make_env
 from laeo_algo.experiments.runner import RandomPolicy
 from laeo_algo.registry import get_config
 
+pytestmark = pytest.mark.slow  # the whole module: end-to-end training on built datasets
+
+
 ENV_ID = "LAEO/SawyerDrawerMultitask-v0"
 #: A test-budget CEM (the paper's is 10 x 10,000 / 2,000: ~25x the compute per env step).
 TEST_CEM = CEMConfig(iterations=4, population=1_000, elites=100)
@@ -56,7 +59,6 @@ def _example(build_small, task: str) -> np.ndarray:
     return ds.success_examples.observations[0]
 
 
-@pytest.mark.slow
 def test_cem_over_randomx_critic_solves_a_multitask_drawer_task(drawer_agent, build_small) -> None:
     cem_successes, random_successes = {}, {}
     for task in ("half_closed", "reach_near"):
@@ -81,7 +83,6 @@ def test_cem_over_randomx_critic_solves_a_multitask_drawer_task(drawer_agent, bu
     assert random_successes["half_closed"] == 0, random_successes
 
 
-@pytest.mark.slow
 def test_critic_ranks_expert_action_above_random(drawer_agent, build_small) -> None:
     agent = drawer_agent
     example = agent.normalize(_example(build_small, "close"))

@@ -12,8 +12,9 @@ import pytest
 import laeo_algo
 import laeo_data
 
+pytestmark = pytest.mark.slow  # the whole module: end-to-end training on built datasets
 
-@pytest.mark.slow
+
 def test_laeo_learns_fetch_reach_from_a_small_built_dataset(build_small, tmp_path):
     # Version 1: the data the numbers above were measured on.
     dataset = laeo_data.load(build_small("fetch_reach_medium_small-v1"), quiet=True)

@@ -19,10 +19,12 @@ import pytest
 from laeo_algo.parallel import run_parallel
 from laeo_algo.quickstart import fit_and_evaluate
 
+pytestmark = pytest.mark.slow  # the whole module: end-to-end training on built datasets
+
+
 STEPS, EPISODES, SEEDS = 5_000, 50, (0, 1)
 
 
-@pytest.mark.slow
 def test_laeo_beats_bc_on_noisy_fetch_push_over_two_seeds(build_small):
     path = str(build_small("fetch_push_medium_small-v1"))
     tasks = [(path, m, s, STEPS, EPISODES) for m in ("laeo", "bc") for s in SEEDS]

@@ -24,6 +24,9 @@ import laeo_algo
 import laeo_data
 from laeo_algo.parallel import run_parallel
 
+pytestmark = pytest.mark.slow  # the whole module: end-to-end training on built datasets
+
+
 STEPS = 5_000
 
 
@@ -55,7 +58,6 @@ def fit_and_measure(path: str, method: str) -> dict[str, float]:
     return {"rate": rate, "closest": closest}
 
 
-@pytest.mark.slow
 def test_laeo_beats_bc_on_systematically_biased_fetch_reach(build_small):
     path = build_small("fetch_reach_biased_small")
     dataset = laeo_data.load(path, quiet=True)

@@ -20,6 +20,9 @@ from laeo_data.envs import rendering
 from laeo_data.envs.fetch import TASKS, FetchPushEnv, FetchReachEnv
 from laeo_data.envs.rendering import HIDDEN_GROUP, OffscreenRenderer
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 FETCH_IDS = [i for i in laeo_data.ENV_IDS if i.startswith("LAEO/Fetch")]
 IMAGE_IDS = [i for i in FETCH_IDS if "Image" in i or "Occluded" in i]
 GEOM, SITE = int(mujoco.mjtObj.mjOBJ_GEOM), int(mujoco.mjtObj.mjOBJ_SITE)
@@ -238,6 +241,7 @@ def test_expert_success_rate(env_id):
     env.close()
 
 
+@pytest.mark.slow
 def test_expert_success_rate_from_images():
     env = gym.make("LAEO/FetchPushImage-v0")  # the expert reads the simulator, not pixels
     successes = [any(i["is_success"] for i in rollout(env, 100 + s)[1]) for s in range(20)]
@@ -286,6 +290,7 @@ def test_push_view_shows_goal_marker_when_unhidden_and_gripper_away():
     env.close()
 
 
+@pytest.mark.slow
 def test_occluded_camera_hides_block_while_pushing():
     """At the end of an expert push the gripper is down at the block (on the goal), between it
     and the occluded camera; the push camera still sees the block, and so does the occluded

@@ -18,6 +18,9 @@ import pytest
 
 from laeo_data.envs.base import release_import_tracebacks
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 FIRST_MAKE = """
 import gc, sys, weakref
 import gymnasium as gym

@@ -6,6 +6,11 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 ENVS = Path(__file__).resolve().parents[1] / "laeo_data" / "envs"
 MAX_LINES = 600
 

@@ -25,6 +25,9 @@ from laeo_data.envs.sawyer import (
     parse_x_positions,
 )
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 WINDOW = "LAEO/SawyerWindowOpen-v0"
 CLOSE = "LAEO/SawyerDrawerClose-v0"
 RANDOM_X = "LAEO/SawyerDrawerRandomX-v0"

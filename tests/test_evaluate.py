@@ -12,6 +12,8 @@ import pytest
 import laeo_algo
 from laeo_algo.evaluate import EVAL_SEED, EVAL_SEED_SPAN, SeedSummary
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 class Toy(gym.Env):
     """One-dimensional toy: a reset seed divisible by 3 starts (and stays) solved; the policy's

@@ -17,6 +17,9 @@ from laeo_algo.experiments.report import cell_stats, experiment_table, readme_bl
 from laeo_algo.experiments.runner import plan, record_key
 from laeo_algo.experiments.specs import experiment_cells, is_image_dataset
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
 

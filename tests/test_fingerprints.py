@@ -15,6 +15,9 @@ from laeo_data import build as builder
 from laeo_data import collect, fingerprint, recipes
 from laeo_data.envs import fetch
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 NAMES = recipes.known_names()
 #: Every version of every recipe: frozen older versions must keep their bytes too.
 ALL = {f"{r.name}-v{r.version}": r for r in recipes.all_recipes()}
@@ -121,6 +124,7 @@ def test_an_expert_gain_moved_by_one_step_fails_the_fingerprint(monkeypatch):
     assert "fetch_push_hard v2: its seeded stream changed" in str(check.error())
 
 
+@pytest.mark.slow
 def test_a_strict_build_of_a_moved_stream_fails_and_a_plain_one_warns(tmp_path):
     def one_step(raw):
         raw["noise"]["random_action_prob"][0] = round(

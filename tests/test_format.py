@@ -26,6 +26,8 @@ from laeo_data.dataset import (
     merge_splits,
 )
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def make_episodes(
     n: int,
@@ -350,6 +352,7 @@ def test_killed_writer_temp_is_never_loaded(tmp_path, monkeypatch):
     assert not tmp.exists()
 
 
+@pytest.mark.slow
 def test_concurrent_writers_do_not_corrupt(tmp_path):
     script = textwrap.dedent(f"""
         import sys

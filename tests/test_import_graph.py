@@ -20,6 +20,11 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("laeo_data", "laeo_algo")
 MAX_LINES = 600

@@ -14,6 +14,8 @@ from test_format import assert_split_equal, write  # noqa: E402
 
 from laeo_data.minari_io import export_minari, import_minari  # noqa: E402
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 @pytest.fixture
 def minari_root(tmp_path, monkeypatch):

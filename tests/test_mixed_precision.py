@@ -13,6 +13,9 @@ from laeo_algo.agents.laeo import LAEOAgent, nce_logits
 from laeo_algo.networks import SMALL_TORSO, Dense, conv_im2col, matmul
 from laeo_algo.registry import get_config
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 # bf16 keeps 8 significant bits (relative rounding 2^-9 = 0.2%). Through the small critic (3
 # layers of 256 units, after a 2-layer conv torso for images) the NCE logits of a fixed batch stay within these fractions of the f32
 # logits' standard deviation: the largest deviation, and the root-mean-square one (measured:
@@ -25,6 +28,7 @@ def _relerr(a: jax.Array, b: jax.Array) -> float:
     return float(jnp.max(jnp.abs(a - b)) / jnp.std(b))
 
 
+@pytest.mark.slow
 def test_float32_dense_is_flax_dense_exactly() -> None:
     x = jax.random.normal(jax.random.PRNGKey(0), (5, 3, 7))
     ours, ref = Dense(11), nn.Dense(11)
@@ -35,6 +39,7 @@ def test_float32_dense_is_flax_dense_exactly() -> None:
     np.testing.assert_array_equal(ours.apply(params, x), ref.apply(params, x))
 
 
+@pytest.mark.slow
 def test_bf16_matmul_forward_and_gradients_close_to_f32() -> None:
     kx, kw, kg = jax.random.split(jax.random.PRNGKey(0), 3)
     x = jax.random.normal(kx, (64, 48))
@@ -57,6 +62,7 @@ def test_bf16_matmul_forward_and_gradients_close_to_f32() -> None:
     np.testing.assert_allclose(dx16, gb @ wb.T, rtol=1e-5, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_bf16_matmul_under_vmap_and_leading_dims() -> None:
     x = jax.random.normal(jax.random.PRNGKey(0), (2, 3, 5, 8))
     w = jax.random.normal(jax.random.PRNGKey(1), (2, 8, 4))
@@ -67,6 +73,7 @@ def test_bf16_matmul_under_vmap_and_leading_dims() -> None:
     assert _relerr(gw, jax.grad(lambda w: jnp.sum(jnp.einsum("hijk,hkl->hijl", x, w)))(w)) < 0.02
 
 
+@pytest.mark.slow
 def test_bf16_im2col_conv_close_to_f32() -> None:
     x = jax.random.uniform(jax.random.PRNGKey(0), (2, 16, 16, 3))
     k = jax.random.normal(jax.random.PRNGKey(1), (4, 4, 3, 8)) * 0.1
@@ -116,6 +123,7 @@ def _logits_and_update(dtype: str, is_image: bool):
     return state, logits, new_state, metrics
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("is_image", [False, True])
 def test_bf16_logits_match_f32_on_a_fixed_batch(is_image: bool) -> None:
     s32, l32, _, m32 = _logits_and_update("float32", is_image)
@@ -146,6 +154,7 @@ def test_preset_dtypes() -> None:
         assert presets["small"].compute_dtype == "float32", method
 
 
+@pytest.mark.slow
 def test_cpu_im2col_torso_stays_f32_under_bf16() -> None:
     """bf16 im2col convolutions measured slower on the CPU: the torso computes in f32."""
     from laeo_algo.networks import ConvTorso

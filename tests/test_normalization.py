@@ -16,6 +16,8 @@ from laeo_algo.checkpoint import CHECKPOINT_NAME, FORMAT
 from laeo_algo.errors import CheckpointError
 from laeo_algo.normalization import STD_FLOOR, ObsNormalizer
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 @pytest.fixture(scope="module")
 def ds():
@@ -48,6 +50,7 @@ def test_device_data_standardises_states_futures_and_examples(ds) -> None:
     np.testing.assert_allclose(np.asarray(data.obs).mean(0), 0.0, atol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["laeo", "bc", "oril", "gcrl"])
 def test_fit_stores_statistics_and_act_standardises_raw_observations(ds, method, tmp_path) -> None:
     agent = laeo_algo.fit(
@@ -73,6 +76,7 @@ def test_fit_stores_statistics_and_act_standardises_raw_observations(ds, method,
     np.testing.assert_array_equal(again.act(obs), agent.act(obs))
 
 
+@pytest.mark.slow
 def test_critic_and_cem_see_standardised_observation_and_example(ds) -> None:
     agent = laeo_algo.fit(ds, tiny("laeo"), steps=20, eval_every=0, progress=False)
     n = agent.normalizer
@@ -84,6 +88,7 @@ def test_critic_and_cem_see_standardised_observation_and_example(ds) -> None:
     np.testing.assert_array_equal(np.asarray(policy.example), n(ex[0]))
 
 
+@pytest.mark.slow
 def test_normalize_obs_false_trains_on_raw_inputs(ds) -> None:
     agent = laeo_algo.fit(
         ds, tiny("laeo", normalize_obs=False), steps=20, eval_every=0, progress=False
@@ -94,6 +99,7 @@ def test_normalize_obs_false_trains_on_raw_inputs(ds) -> None:
     np.testing.assert_array_equal(agent.act(obs), direct)
 
 
+@pytest.mark.slow
 def test_images_are_not_standardised() -> None:
     d = point_dataset(seed=1, episodes=12, images=True, n_examples=4)
     cfg = tiny("bc", conv_layers=((4, 4, 2),), image_batch_size=8)
@@ -102,6 +108,7 @@ def test_images_are_not_standardised() -> None:
     assert agent.normalize(d.train.images[:2]).dtype == jnp.uint8
 
 
+@pytest.mark.slow
 def test_wrong_observation_shape_is_a_clear_error(ds) -> None:
     agent = laeo_algo.fit(ds, tiny("bc"), method="bc", steps=10, eval_every=0, progress=False)
     with pytest.raises(ValueError, match=r"observation shape \(3,\)"):

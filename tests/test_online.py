@@ -25,6 +25,9 @@ from laeo_algo.online.config import PRESETS, OnlineConfig, get_online_config
 from laeo_algo.online.trainer import actor_layers
 from laeo_data.policy_npz import NpzPolicy, PolicyFileError, save_policy
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 D, A, H = 3, 2, 6  # state dim, action dim, horizon of the toy buffers
 
 

@@ -16,6 +16,8 @@ from laeo_algo.parallel import (
     worker_env,
 )
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def _square_and_env(x: int) -> tuple[int, str, int, list[int]]:
     # Reports what the worker saw: its XLA flags, its pid and the cores it may run on.
@@ -75,6 +77,7 @@ def test_worker_error_carries_the_message() -> None:
     assert "ValueError" in str(info.value)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(len(available_cores()) < 2, reason="needs 2 cores to spawn 2 workers")
 def test_workers_run_jax() -> None:
     assert run_parallel(_jax_threads_sum, [(4,), (5,)], jobs=2) == [6.0, 10.0]

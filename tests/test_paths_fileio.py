@@ -11,6 +11,8 @@ import pytest
 
 from laeo_data import fileio, paths
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
 
 def _entries(directory):
     return sorted(p.name for p in directory.iterdir())

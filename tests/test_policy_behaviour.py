@@ -17,6 +17,9 @@ from laeo_data.format import content_hash
 from laeo_data.policy_behaviour import PolicyBehaviour, agents_dir, run_checkpoints
 from laeo_data.policy_npz import NpzPolicy, save_policy
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 TASK = "LAEO/FetchReach-v0"
 
 

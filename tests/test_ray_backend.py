@@ -15,6 +15,9 @@ from laeo_data import build as builder  # noqa: E402
 from laeo_data import recipes  # noqa: E402
 from laeo_data.format import content_hash  # noqa: E402
 
+pytestmark = pytest.mark.slow  # the whole module: builds datasets on a Ray cluster
+
+
 RECIPE = {
     "name": "tiny_push_ray",
     "version": 1,

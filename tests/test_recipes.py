@@ -16,6 +16,9 @@ from laeo_data import collect, recipes, shards
 from laeo_data.envs.sawyer import MULTITASK_TASKS
 from laeo_data.format import content_hash
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 NAMES = recipes.known_names()
 SMALL = [n for n in NAMES if n.endswith(recipes.SMALL_SUFFIX)]
 
@@ -64,6 +67,7 @@ def test_unknown_name_lists_the_known_ones():
         recipes.get_recipe("fetch_psh_medium")
 
 
+@pytest.mark.slow  # builds datasets
 @pytest.mark.parametrize("name", SMALL)
 def test_small_recipe_builds_into_its_band(name, build_small):
     path = build_small(name)
@@ -90,6 +94,7 @@ def _state_source(recipe: recipes.Recipe) -> str:
     return recipe.render_from if recipe.kind == "render" else recipe.name
 
 
+@pytest.mark.slow  # builds datasets
 def test_image_dataset_holds_the_same_episodes_as_its_state_dataset(build_small):
     image = laeo_data.load(build_small("fetch_push_image_medium_small"))
     occluded = laeo_data.load(build_small("fetch_push_occluded_medium_small"))

@@ -8,6 +8,9 @@ import laeo_data
 from laeo_algo.reference import measure
 from laeo_data import cli, recipes, reference
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 NAMES = recipes.known_names()
 
 
@@ -27,6 +30,7 @@ def test_every_named_dataset_has_measured_reference_scores(name):
     assert laeo_data.normalized_score(name, mid) == pytest.approx(50.0)
 
 
+@pytest.mark.slow
 def test_recorded_scores_are_what_the_protocol_measures():
     # Measured, never typed in: re-measure one env configuration and compare exactly.
     recipe = recipes.get_recipe("fetch_reach_medium")
@@ -51,6 +55,7 @@ def test_unknown_scores_say_how_to_measure_them():
         laeo_data.reference_scores("fetch_psh_medium")
 
 
+@pytest.mark.slow  # builds datasets
 def test_info_prints_the_reference_scores(build_small, built_root, monkeypatch, capsys):
     build_small("fetch_reach_medium_small")
     monkeypatch.setenv("LAEO_DATA_DIR", str(built_root))

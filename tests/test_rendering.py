@@ -17,6 +17,9 @@ from laeo_data._gl import RenderingUnavailableError
 from laeo_data.envs import rendering
 from laeo_data.envs.rendering import OffscreenRenderer
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 SAWYER = [
     ("LAEO/SawyerWindowOpen-v0", {}),
     ("LAEO/SawyerDrawerClose-v0", {}),

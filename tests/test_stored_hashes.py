@@ -13,6 +13,9 @@ import laeo_data
 from laeo_data import fingerprint
 from laeo_data.format import content_hash
 
+pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
+
+
 HASHES = load_stored()
 KEYS = small_keys()
 
