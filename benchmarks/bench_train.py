@@ -34,10 +34,11 @@ import jax.numpy as jnp
 import numpy as np
 from load_note import load_record
 
-from laeo_algo.agents.base import DataSpec, DeviceData
+from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
 from laeo_algo.parallel import run_parallel
 from laeo_algo.registry import get_config
+from laeo_algo.sampling import DeviceData
 from laeo_algo.train import run_steps
 
 RESULTS = Path(__file__).parent / "results" / "bench_train.json"

@@ -14,21 +14,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from laeo_algo.agents.base import (
-    AgentBase,
-    DataSpec,
-    DeviceData,
-    TrainState,
-    config_to_dict,
-    device_data,
-    run_steps,
-)
+from laeo_algo.agents.base import AgentBase, DataSpec, TrainState, config_to_dict, run_steps
 from laeo_algo.checkpoint import checkpoint_path, read_checkpoint, restore_state, save_checkpoint
 from laeo_algo.errors import RunError
 from laeo_algo.evaluate import EVAL_SEED, EvalResult, evaluate
 from laeo_algo.metrics import METRICS_FILE, MetricsStream
 from laeo_algo.normalization import ObsNormalizer
 from laeo_algo.registry import agent_class, config_from_meta, get_config
+from laeo_algo.sampling import DeviceData, device_data
 from laeo_algo.train import TrainLog, train_loop
 
 

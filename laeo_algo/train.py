@@ -13,8 +13,9 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from laeo_algo.agents.base import AgentBase, DeviceData, TrainState, run_steps
+from laeo_algo.agents.base import AgentBase, TrainState, run_steps
 from laeo_algo.checkpoint import save_checkpoint
+from laeo_algo.sampling import DeviceData
 
 
 class NonFiniteLossError(FloatingPointError):

@@ -15,15 +15,13 @@ from laeo_algo.agents.base import (
     AgentBase,
     ConfigMixin,
     DataSpec,
-    DeviceData,
     TrainState,
-    Transitions,
     adam_step,
     dummy_obs,
     make_presets,
-    sample_transitions,
 )
 from laeo_algo.networks import NATURE_TORSO, Actor, ComputeDtype, ConvImpl, ConvLayers
+from laeo_algo.sampling import DeviceData, Transitions, sample_transitions
 
 
 # ----------------------------------------------------------------------------- config

@@ -22,7 +22,7 @@ from typing import Any, ClassVar, Literal
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.agents.base import Batch, DeviceData, TrainState, dummy_obs, make_presets
+from laeo_algo.agents.base import TrainState, dummy_obs, make_presets
 from laeo_algo.agents.laeo import (
     SMALL_NETWORKS,
     LAEOAgent,
@@ -30,6 +30,7 @@ from laeo_algo.agents.laeo import (
     q_values,
     regularised_actor_loss,
 )
+from laeo_algo.sampling import Batch, DeviceData
 
 GoalAverage = Literal["policy", "pre_tanh"]
 

@@ -18,13 +18,10 @@ import optax
 
 from laeo_algo.agents.base import (
     AgentBase,
-    Batch,
     ConfigMixin,
     DataSpec,
-    DeviceData,
     TrainState,
     make_presets,
-    sample_batch,
     soft_update,
 )
 from laeo_algo.networks import (
@@ -35,6 +32,7 @@ from laeo_algo.networks import (
     ConvImpl,
     ConvLayers,
 )
+from laeo_algo.sampling import Batch, DeviceData, sample_batch
 
 ActorVariant = Literal["jensen", "logsumexp"]
 CriticVariant = Literal["mc_nce", "td_infonce"]

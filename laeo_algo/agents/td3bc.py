@@ -32,14 +32,11 @@ from laeo_algo.agents.base import (
     AgentBase,
     ConfigMixin,
     DataSpec,
-    DeviceData,
     TrainState,
-    Transitions,
     adam_step,
     dummy_action,
     dummy_obs,
     make_presets,
-    sample_transitions,
     soft_update,
 )
 from laeo_algo.networks import (
@@ -51,6 +48,7 @@ from laeo_algo.networks import (
     QCritic,
     RewardClassifier,
 )
+from laeo_algo.sampling import DeviceData, Transitions, sample_transitions
 
 
 # ----------------------------------------------------------------------------- config

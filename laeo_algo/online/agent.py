@@ -24,9 +24,10 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.agents.base import Batch, TrainState
+from laeo_algo.agents.base import TrainState
 from laeo_algo.agents.gcrl import GCRLAgent, GCRLConfig
 from laeo_algo.agents.laeo import q_values
+from laeo_algo.sampling import Batch
 
 
 @dataclass(frozen=True)

@@ -3,8 +3,8 @@
 Layout. Slot ``i`` of ``capacity`` holds one episode of at most ``horizon`` actions: its
 observations at rows ``i * (horizon + 1) ...`` of ``obs`` and its actions at rows
 ``i * horizon ...`` of ``actions``; ``lengths[i]`` is its number of actions (0: an empty slot).
-That is exactly :class:`laeo_algo.agents.base.DeviceData`'s flat layout, so the hindsight
-sampler of offline training (:func:`laeo_algo.agents.base.sample_batch`) runs unchanged over
+That is exactly :class:`laeo_algo.sampling.DeviceData`'s flat layout, so the hindsight
+sampler of offline training (:func:`laeo_algo.sampling.sample_batch`) runs unchanged over
 the growing buffer: an empty slot has length 0, so it has zero probability under the
 with-replacement draw and logit ``-inf`` under the distinct-episode draw (Gumbel top-k), which
 therefore needs at least ``batch`` stored episodes (the trainer waits for them). Every array
@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from laeo_algo.agents.base import DeviceData
+from laeo_algo.sampling import DeviceData
 
 ObsTransform = Callable[[np.ndarray], np.ndarray]
 
