@@ -9,10 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from laeo_algo.agents.base import Batch, DataSpec
+from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent, critic_loss_from_logits, q_values
 from laeo_algo.networks import ConvTorso, TanhGaussian
 from laeo_algo.registry import get_config
+from laeo_algo.sampling import Batch
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 

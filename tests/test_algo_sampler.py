@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from laeo_algo.agents.base import (
+from laeo_algo.sampling import (
     device_data,
     sample_batch,
     sample_offsets,

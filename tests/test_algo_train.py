@@ -108,7 +108,7 @@ def test_load_agent_roundtrip(ds, tmp_path) -> None:
 def test_nan_guard_keeps_last_good_checkpoint(ds, tmp_path) -> None:
     agent = laeo_algo.fit(ds, TINY, steps=20, checkpoint_dir=tmp_path, eval_every=0, progress=False)
     before = (tmp_path / "checkpoint.msgpack").read_bytes()
-    from laeo_algo.agents.base import device_data
+    from laeo_algo.sampling import device_data
 
     data = device_data(ds.train, ds.success_examples, use_images=False)
     poisoned = data.replace(obs=jnp.full_like(data.obs, jnp.nan))
@@ -143,7 +143,7 @@ def test_image_dataset_trains_and_acts(tmp_path) -> None:
 @pytest.mark.parametrize("method", ["laeo", "bc"])
 def test_memory_mapped_frames_stay_on_the_host_and_train_identically(tmp_path, method) -> None:
     import laeo_data
-    from laeo_algo.agents.base import device_data, sample_batch, sample_transitions
+    from laeo_algo.sampling import device_data, sample_batch, sample_transitions
 
     made = point_dataset(seed=2, episodes=30, horizon=10, images=True, n_examples=8)
     path = laeo_data.write_dataset(

@@ -12,10 +12,11 @@ import pytest
 from algo_helpers import PointEnv, point_dataset, tiny
 
 import laeo_algo
-from laeo_algo.agents.base import DataSpec, device_data, sample_transitions
+from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.oril import bce_loss
 from laeo_algo.agents.purl import pu_loss
 from laeo_algo.registry import AGENTS, CONFIG_CLASSES, METHODS, get_config
+from laeo_algo.sampling import device_data, sample_transitions
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
@@ -322,7 +323,7 @@ def test_oril_and_purl_beat_bc_on_point_reaching() -> None:
 
 
 def _fixed_transitions(spec: DataSpec, b: int = 16, seed: int = 0):
-    from laeo_algo.agents.base import Transitions
+    from laeo_algo.sampling import Transitions
 
     rng = np.random.default_rng(seed)
     d = spec.obs_shape[0]
@@ -367,7 +368,7 @@ def test_td3bc_actor_loss_on_a_fixed_batch() -> None:
 @pytest.mark.slow
 def test_gcrl_actor_loss_on_a_fixed_batch() -> None:
     """lambda NLL(a | s, g) - (1 - lambda) min_h f_h(s, a~pi(.|s, g), g), g the batch future."""
-    from laeo_algo.agents.base import Batch
+    from laeo_algo.sampling import Batch
 
     spec = DataSpec((3,), 2, False, 4)
     impl = AGENTS["gcrl"](tiny("gcrl", bc_coef=0.3), spec)

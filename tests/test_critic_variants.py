@@ -11,7 +11,7 @@ import numpy as np
 import optax
 import pytest
 
-from laeo_algo.agents.base import Batch, DataSpec
+from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import (
     LAEOAgent,
     action_negative_loss,
@@ -21,6 +21,7 @@ from laeo_algo.agents.laeo import (
 )
 from laeo_algo.diagnostics import roc_auc
 from laeo_algo.registry import get_config
+from laeo_algo.sampling import Batch
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
@@ -219,7 +220,7 @@ def test_td_critic_loss_trains_only_the_online_critic() -> None:
 
 
 def test_td_update_moves_the_target_by_tau() -> None:
-    from laeo_algo.agents.base import DeviceData
+    from laeo_algo.sampling import DeviceData
 
     agent = _td_agent()
     rng = np.random.default_rng(0)

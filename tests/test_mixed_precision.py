@@ -8,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from laeo_algo.agents.base import DataSpec, sample_batch
+from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent, nce_logits
 from laeo_algo.networks import SMALL_TORSO, Dense, conv_im2col, matmul
 from laeo_algo.registry import get_config
+from laeo_algo.sampling import sample_batch
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
@@ -86,7 +87,7 @@ def test_bf16_im2col_conv_close_to_f32() -> None:
 
 def _logits_and_update(dtype: str, is_image: bool):
     rng = np.random.default_rng(0)
-    from laeo_algo.agents.base import DeviceData
+    from laeo_algo.sampling import DeviceData
 
     ep, horizon = 40, 20
     n_obs = ep * (horizon + 1)

@@ -10,11 +10,11 @@ import pytest
 from algo_helpers import point_dataset, tiny
 
 import laeo_algo
-from laeo_algo.agents.base import device_data
 from laeo_algo.cem import CEMConfig, CEMPolicy
 from laeo_algo.checkpoint import CHECKPOINT_NAME, FORMAT
 from laeo_algo.errors import CheckpointError
 from laeo_algo.normalization import STD_FLOOR, ObsNormalizer
+from laeo_algo.sampling import device_data
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 

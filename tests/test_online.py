@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from laeo_algo import cli as algo_cli
-from laeo_algo.agents.base import Batch, DataSpec, sample_batch
+from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.gcrl import GCRLAgent, GCRLConfig
 from laeo_algo.checkpoint import read_checkpoint
 from laeo_algo.errors import RunError
@@ -23,6 +23,7 @@ from laeo_algo.online.buffer import EpisodeBuffer
 from laeo_algo.online.cli import PRESET_NAMES
 from laeo_algo.online.config import PRESETS, OnlineConfig, get_online_config
 from laeo_algo.online.trainer import actor_layers
+from laeo_algo.sampling import Batch, sample_batch
 from laeo_data.policy_npz import NpzPolicy, PolicyFileError, save_policy
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
