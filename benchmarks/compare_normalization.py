@@ -32,7 +32,7 @@ def _key(r: dict[str, Any]) -> tuple[Any, ...]:
 
 def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
     """Markdown table rows (mean ± s.e. over seeds) and their JSON form."""
-    from laeo_algo.evaluate import SeedSummary
+    from laeo_algo.stats import SeedStats
 
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in runs:
@@ -44,12 +44,11 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
     rows = []
     for (ds, method, norm), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["seed"])
-        s = SeedSummary.of([r["success_rate"] for r in rs], [r["seed"] for r in rs])
+        s = SeedStats.of([r["success_rate"] for r in rs], [r["seed"] for r in rs])
         inputs = "standardised" if norm else "raw"
         per_seed = " / ".join(f"{v:.0%}" for v in s.values)
         lines.append(
-            f"| `{ds}` | {method.upper()} | {inputs} | **{s.mean:.1%} ± {s.stderr:.1%}** "
-            f"| {per_seed} | {len(rs)} |"
+            f"| `{ds}` | {method.upper()} | {inputs} | **{s.format()}** | {per_seed} | {len(rs)} |"
         )
         rows.append(
             {
@@ -57,7 +56,7 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
                 "method": method,
                 "normalize_obs": norm,
                 "mean": s.mean,
-                "stderr": s.stderr,
+                "stderr": s.stderr_or_none(),
                 "per_seed": dict(zip(s.seeds, s.values, strict=True)),
             }
         )

@@ -13,59 +13,79 @@ from __future__ import annotations
 from typing import Any
 
 # JAX-free, and eager: the function ``evaluate`` must shadow the submodule of the same name.
-from laeo_algo.errors import CheckpointError, LaeoAlgoError, RunError
-from laeo_algo.evaluate import EvalResult, SeedSummary, evaluate
+# (``X as X``: an explicit re-export.)
+from laeo_algo.errors import CheckpointError as CheckpointError
+from laeo_algo.errors import LaeoAlgoError as LaeoAlgoError
+from laeo_algo.errors import RunError as RunError
+from laeo_algo.evaluate import EvalResult as EvalResult
+from laeo_algo.evaluate import evaluate as evaluate
+from laeo_algo.stats import SeedStats as SeedStats
 
-#: Lazily loaded public name -> the module that defines it.
-_LAZY: dict[str, str] = {
-    **dict.fromkeys(("Agent", "fit", "load_agent"), "laeo_algo.api"),
-    **dict.fromkeys(
-        ("AGENTS", "METHODS", "METHOD_PRESETS", "PRESETS", "get_config"), "laeo_algo.registry"
-    ),
-    **dict.fromkeys(("AgentBase", "DataSpec", "TrainState"), "laeo_algo.agents.base"),
-    **dict.fromkeys(("LAEOAgent", "LAEOConfig"), "laeo_algo.agents.laeo"),
-    "GCRLConfig": "laeo_algo.agents.gcrl",
-    "BCConfig": "laeo_algo.agents.bc",
-    "TD3BCConfig": "laeo_algo.agents.td3bc",
-    "ORILConfig": "laeo_algo.agents.oril",
-    "PURLConfig": "laeo_algo.agents.purl",
-    **dict.fromkeys(("CEMConfig", "CEMPolicy"), "laeo_algo.cem"),
-    "NonFiniteLossError": "laeo_algo.train",
-}
+_EAGER = ("CheckpointError", "EvalResult", "LaeoAlgoError", "RunError", "SeedStats", "evaluate")
+
+# Lazily loaded public names, one tuple per defining module: each name and each module is
+# written once (the if/elif in ``__getattr__`` is keyed by these tuples, with plain import
+# statements so the import graph stays visible to tools).
+_API = ("Agent", "fit", "load_agent")
+_REGISTRY = ("AGENTS", "METHODS", "METHOD_PRESETS", "PRESETS", "get_config")
+_BASE = ("AgentBase", "DataSpec", "TrainState")
+_LAEO = ("LAEOAgent", "LAEOConfig")
+_CEM = ("CEMConfig", "CEMPolicy")
+_LAZY = (
+    *_API,
+    *_REGISTRY,
+    *_BASE,
+    *_LAEO,
+    *_CEM,
+    "GCRLConfig",
+    "BCConfig",
+    "TD3BCConfig",
+    "ORILConfig",
+    "PURLConfig",
+    "NonFiniteLossError",
+)
 
 
-def _load(module: str) -> Any:
-    # Plain import statements (no importlib), so the import graph stays visible to tools.
-    if module == "laeo_algo.api":
+def _module_of(name: str) -> Any:
+    if name in _API:
         import laeo_algo.api as m
-    elif module == "laeo_algo.registry":
+    elif name in _REGISTRY:
         import laeo_algo.registry as m
-    elif module == "laeo_algo.agents.base":
+    elif name in _BASE:
         import laeo_algo.agents.base as m
-    elif module == "laeo_algo.agents.laeo":
+    elif name in _LAEO:
         import laeo_algo.agents.laeo as m
-    elif module == "laeo_algo.agents.gcrl":
-        import laeo_algo.agents.gcrl as m
-    elif module == "laeo_algo.agents.bc":
-        import laeo_algo.agents.bc as m
-    elif module == "laeo_algo.agents.td3bc":
-        import laeo_algo.agents.td3bc as m
-    elif module == "laeo_algo.agents.oril":
-        import laeo_algo.agents.oril as m
-    elif module == "laeo_algo.agents.purl":
-        import laeo_algo.agents.purl as m
-    elif module == "laeo_algo.cem":
+    elif name in _CEM:
         import laeo_algo.cem as m
-    else:
+    elif name == "GCRLConfig":
+        import laeo_algo.agents.gcrl as m
+    elif name == "BCConfig":
+        import laeo_algo.agents.bc as m
+    elif name == "TD3BCConfig":
+        import laeo_algo.agents.td3bc as m
+    elif name == "ORILConfig":
+        import laeo_algo.agents.oril as m
+    elif name == "PURLConfig":
+        import laeo_algo.agents.purl as m
+    else:  # NonFiniteLossError
         import laeo_algo.train as m
-    assert m.__name__ == module, (m.__name__, module)
     return m
 
 
 def __getattr__(name: str) -> Any:
+    if name == "SeedSummary":  # renamed; the old name works for one release
+        import warnings
+
+        warnings.warn(
+            "laeo_algo.SeedSummary is now laeo_algo.SeedStats (a single seed's stderr is nan, "
+            "not 0); the old name goes in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return SeedStats
     if name not in _LAZY:
         raise AttributeError(f"module 'laeo_algo' has no attribute {name!r}")
-    value = getattr(_load(_LAZY[name]), name)
+    value = getattr(_module_of(name), name)
     globals()[name] = value  # later lookups skip __getattr__
     return value
 
@@ -74,32 +94,4 @@ def __dir__() -> list[str]:
     return sorted({*globals(), *_LAZY})
 
 
-__all__ = [
-    "AGENTS",
-    "METHODS",
-    "METHOD_PRESETS",
-    "PRESETS",
-    "Agent",
-    "AgentBase",
-    "BCConfig",
-    "CEMConfig",
-    "CEMPolicy",
-    "CheckpointError",
-    "DataSpec",
-    "EvalResult",
-    "GCRLConfig",
-    "LAEOAgent",
-    "LAEOConfig",
-    "LaeoAlgoError",
-    "NonFiniteLossError",
-    "ORILConfig",
-    "PURLConfig",
-    "RunError",
-    "SeedSummary",
-    "TD3BCConfig",
-    "TrainState",
-    "evaluate",
-    "fit",
-    "get_config",
-    "load_agent",
-]
+__all__ = sorted([*_EAGER, *_LAZY])

@@ -66,28 +66,6 @@ class EvalResult:
         }
 
 
-@dataclass(frozen=True)
-class SeedSummary:
-    """A metric over training seeds: mean, standard error of the mean, and every value."""
-
-    mean: float
-    stderr: float  # sample std (ddof=1) / sqrt(n); 0 for a single seed
-    values: tuple[float, ...]
-    seeds: tuple[int, ...]
-
-    @classmethod
-    def of(cls, values: Any, seeds: Any = None) -> SeedSummary:
-        v = np.asarray(values, dtype=np.float64)
-        if v.ndim != 1 or v.size == 0:
-            raise ValueError("need one value per training seed")
-        s = tuple(range(v.size)) if seeds is None else tuple(int(x) for x in seeds)
-        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
-        return cls(float(v.mean()), se, tuple(float(x) for x in v), s)
-
-    def __str__(self) -> str:
-        return f"{self.mean:.1%} ± {self.stderr:.1%}"
-
-
 def make_env(env_id: str, **kwargs: Any) -> gym.Env:
     """``gym.make`` that first registers the ``LAEO/...`` ids when needed."""
     if env_id.startswith("LAEO/") and env_id not in gym.registry:
@@ -186,3 +164,21 @@ def evaluate(
         skipped_seeds=np.asarray(skipped, dtype=np.int64),
         reset_options=options,
     )
+
+
+def __getattr__(name: str) -> Any:
+    # ``SeedSummary`` became :class:`laeo_algo.stats.SeedStats` (one type for every report);
+    # the old name works for one release.
+    if name == "SeedSummary":
+        import warnings
+
+        from laeo_algo.stats import SeedStats
+
+        warnings.warn(
+            "laeo_algo.evaluate.SeedSummary is now laeo_algo.stats.SeedStats "
+            "(a single seed's stderr is nan, not 0); the old name goes in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return SeedStats
+    raise AttributeError(f"module 'laeo_algo.evaluate' has no attribute {name!r}")

@@ -13,7 +13,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from laeo_algo.evaluate import EVAL_SEED, SeedSummary
+from laeo_algo.evaluate import EVAL_SEED
+from laeo_algo.stats import SeedStats
 
 DEFAULT_DATASET = "fetch_push_medium_small"
 METHODS = ("laeo", "bc")
@@ -27,7 +28,7 @@ class QuickstartResult:
     steps: int
     episodes: int
     seeds: tuple[int, ...]
-    success: dict[str, SeedSummary]  # method -> success rate over training seeds
+    success: dict[str, SeedStats]  # method -> success rate over training seeds
     skipped: dict[str, tuple[int, ...]]  # method -> pre-solved resets skipped, per seed
     jobs: int
     seconds: float
@@ -125,7 +126,7 @@ def run(
         episodes=episodes,
         seeds=tuple(order),
         success={
-            m: SeedSummary.of([runs[(m, s)]["success_rate"] for s in order], order) for m in METHODS
+            m: SeedStats.of([runs[(m, s)]["success_rate"] for s in order], order) for m in METHODS
         },
         skipped={m: tuple(len(runs[(m, s)]["skipped_seeds"]) for s in order) for m in METHODS},
         jobs=n_jobs,
@@ -146,7 +147,7 @@ def report(result: QuickstartResult) -> str:
         s = result.success[method]
         per_seed = ", ".join(f"{v:.0%}" for v in s.values)
         lines.append(
-            f"  {method.upper():4s} success rate: {s.mean:.1%} ± {s.stderr:.1%} "
+            f"  {method.upper():4s} success rate: {s.format()} "
             f"(mean ± s.e. over {n} seed{'s' if n != 1 else ''}; per seed {per_seed})"
         )
     plural = "process" if result.jobs == 1 else "processes"

@@ -115,10 +115,10 @@ def test_dataset_repr_is_its_summary():
 
 
 def test_quickstart_says_1_process():
-    from laeo_algo.evaluate import SeedSummary
     from laeo_algo.quickstart import QuickstartResult, report
+    from laeo_algo.stats import SeedStats
 
-    s = SeedSummary.of([0.5])
+    s = SeedStats.of([0.5])
     result = QuickstartResult("d", 10, 5, (0,), {"laeo": s, "bc": s}, {}, 1, 60.0)
     assert "with 1 process" in report(result) and "1 processes" not in report(result)
 

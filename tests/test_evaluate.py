@@ -1,5 +1,4 @@
-"""Evaluation protocol: pre-solved resets skipped, env-declared reset options, seed ranges,
-and the across-seed summary."""
+"""Evaluation protocol: pre-solved resets skipped, env-declared reset options, seed ranges."""
 
 from __future__ import annotations
 
@@ -10,7 +9,7 @@ import numpy as np
 import pytest
 
 import laeo_algo
-from laeo_algo.evaluate import EVAL_SEED, EVAL_SEED_SPAN, SeedSummary
+from laeo_algo.evaluate import EVAL_SEED, EVAL_SEED_SPAN
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
@@ -75,17 +74,6 @@ def test_env_declared_reset_options_are_used_unless_overridden() -> None:
 def test_episodes_must_be_a_positive_integer(episodes) -> None:
     with pytest.raises(ValueError, match="episodes must be a positive integer"):
         laeo_algo.evaluate(idle, Toy(), episodes=episodes)
-
-
-def test_seed_summary_is_mean_and_standard_error_over_seeds() -> None:
-    s = SeedSummary.of([0.2, 0.4, 0.9], seeds=[0, 1, 2])
-    assert s.mean == pytest.approx(0.5)
-    assert s.stderr == pytest.approx(np.std([0.2, 0.4, 0.9], ddof=1) / np.sqrt(3))
-    assert s.values == (0.2, 0.4, 0.9) and s.seeds == (0, 1, 2)
-    assert SeedSummary.of([0.3]).stderr == 0.0
-    assert str(s) == "50.0% ± 20.8%"
-    with pytest.raises(ValueError):
-        SeedSummary.of([])
 
 
 @pytest.mark.slow

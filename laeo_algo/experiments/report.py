@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Comparison
+from laeo_algo.stats import SeedStats
 
 METHOD_NAMES = {
     "laeo": "LAEO",
@@ -62,12 +63,13 @@ def load_results(results_dir: str | os.PathLike[str], scale: str) -> list[dict[s
 
 
 def cell_stats(records: list[dict[str, Any]]) -> tuple[float, float, int]:
-    """(mean, standard error over seeds, seeds) of per-seed success rates."""
-    rates = np.array([r["success_rate"] for r in records], dtype=np.float64)
-    if rates.size == 0:
+    """(mean, standard error over seeds, seeds) of per-seed success rates: the
+    :class:`~laeo_algo.stats.SeedStats` convention (``nan`` s.e. for one seed); ``(nan, nan, 0)``
+    for no record."""
+    if not records:
         return float("nan"), float("nan"), 0
-    se = float(rates.std(ddof=1) / np.sqrt(rates.size)) if rates.size > 1 else float("nan")
-    return float(rates.mean()), se, int(rates.size)
+    s = SeedStats.of([r["success_rate"] for r in records])
+    return s.mean, s.stderr, s.n
 
 
 def _grouped(payload: dict[str, Any]) -> dict[tuple[str, str], list[dict[str, Any]]]:
