@@ -366,6 +366,7 @@ def fit(
     finally:
         if stream is not None:
             stream.close()
+        data.close()  # a memory-mapped split's frames are released at once
     if env is not None and eval_env is None:
         env.close()
     return Agent(impl, state, meta, log)

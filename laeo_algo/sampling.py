@@ -3,8 +3,9 @@
 Device data. The whole split lives on the device as flat arrays (the ``laeo_data`` layout:
 :class:`DeviceData`, built by :func:`device_data`); a batch is drawn with ``jax.random`` inside
 the jitted update, so training never round-trips to the host per step. The one exception is a
-memory-mapped image split: its frames stay in the map on the host and each batch's frames are
-read from it through a ``jax.pure_callback`` (:func:`take_obs`).
+memory-mapped image split: its frames stay in the map on the host (a :class:`HostFrames` entry
+that lives as long as the data that uses it) and each batch's frames are read from it through a
+``jax.pure_callback`` (:func:`take_obs`).
 
 The hindsight law. A hindsight row picks an episode ``e`` (length ``T``) and a start step ``t``
 uniform in ``{0..T-1}``; the future observation is ``t + k`` with ``k`` in ``{1..T-t}`` and
@@ -20,7 +21,10 @@ one-step transitions (the TD3+BC family, BC). The agent interface that consumes 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import mmap
+import threading
+import weakref
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -29,6 +33,96 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+# ================================================================================ host frames
+class HostFrames:
+    """Memory-mapped frame arrays that stay on the host, each an entry with a lifetime.
+
+    A :class:`DeviceData` names its entry by an integer token (a static field: hashable, part
+    of the tree structure, so jit caches hold only the number, never the frames). Tokens are
+    never reused. Every live :class:`DeviceData` that names a token (the one
+    :func:`device_data` returned and every copy of it: ``replace``, ``tree_map``,
+    ``device_put``, the traced copies inside ``jit``) holds a use of the entry; the entry is
+    released (the store drops its reference to the map) when the last of them is garbage
+    collected, or at once by :meth:`release` (:meth:`DeviceData.close`). So a long process that
+    trains on many datasets keeps only the maps of the data still alive.
+    """
+
+    def __init__(self) -> None:
+        self._frames: dict[int, np.ndarray] = {}
+        self._uses: dict[int, int] = {}
+        self._tokens = itertools.count(1)
+        self._lock = threading.Lock()
+
+    def add(self, frames: np.ndarray) -> int:
+        """Store ``frames``; returns its new token (no use yet: a :class:`DeviceData` naming the
+        token takes one)."""
+        with self._lock:
+            token = next(self._tokens)
+            self._frames[token] = frames
+            self._uses[token] = 0
+        return token
+
+    def use(self, token: int, owner: object) -> None:
+        """Count ``owner`` as a user of the entry until it is garbage collected (no-op for a
+        released or unknown token)."""
+        with self._lock:
+            if token not in self._frames:
+                return
+            self._uses[token] += 1
+        weakref.finalize(owner, self._drop_use, token)
+
+    def _drop_use(self, token: int) -> None:
+        with self._lock:
+            if token not in self._uses:
+                return
+            self._uses[token] -= 1
+            if self._uses[token] <= 0:
+                self._frames.pop(token, None)
+                self._uses.pop(token, None)
+
+    def release(self, token: int) -> None:
+        """Drop the entry now, whatever still names it (idempotent)."""
+        with self._lock:
+            self._frames.pop(token, None)
+            self._uses.pop(token, None)
+
+    def get(self, token: int) -> np.ndarray:
+        try:
+            return self._frames[token]
+        except KeyError:
+            raise KeyError(
+                f"host frames {token} were released (the DeviceData was closed or dropped)"
+            ) from None
+
+    def __contains__(self, token: object) -> bool:
+        return token in self._frames
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def gather(self, token: int, rows: np.ndarray) -> np.ndarray:
+        """``frames[rows]`` as an in-memory array."""
+        frames = self.get(token)
+        out = np.asarray(frames[np.asarray(rows, dtype=np.int64)])
+        # Drop this process's mapped pages again: a random batch touches pages all over the
+        # file, and without this the mapped pages count in RSS until the whole cache (19.6 GB
+        # for a 1x image set) is resident. They stay in the page cache, so the next read is
+        # cheap.
+        handle = getattr(frames, "_mmap", None)
+        if handle is not None and hasattr(mmap, "MADV_DONTNEED"):
+            with contextlib.suppress(OSError, ValueError):
+                handle.madvise(mmap.MADV_DONTNEED)
+        return out
+
+
+#: The process's host-frame entries (each lives as long as the :class:`DeviceData` using it).
+HOST_FRAMES = HostFrames()
+
+
+def _gather_host_frames(token: int, rows: np.ndarray) -> np.ndarray:
+    return HOST_FRAMES.gather(token, rows)
 
 
 # ================================================================================ device data
@@ -50,37 +144,31 @@ class DeviceData:
     # other method trains on data where this is None, so it cannot read them.
     success: jax.Array | None = None
     # Memory-mapped frames that stay on the host (see :func:`device_data`): ``obs`` is then a
-    # ``(0, H, W, C)`` placeholder and each batch's frames are read from the map. A key of
-    # ``_HOST_FRAMES``, static under jit (part of the tree structure).
+    # ``(0, H, W, C)`` placeholder and each batch's frames are read from the map. A token of
+    # :data:`HOST_FRAMES`, static under jit (part of the tree structure).
     host_frames: int | None = flax.struct.field(pytree_node=False, default=None)
+
+    def __post_init__(self) -> None:
+        # Every instance (copies and traced copies included) keeps its host-frame entry alive.
+        if self.host_frames is not None:
+            HOST_FRAMES.use(self.host_frames, self)
 
     @property
     def num_episodes(self) -> int:
         return int(self.lengths.shape[0])
 
-
-#: Memory-mapped frame arrays of :class:`DeviceData` that stay on the host, by key.
-_HOST_FRAMES: dict[int, np.ndarray] = {}
-
-
-def _gather_host_frames(key: int, rows: np.ndarray) -> np.ndarray:
-    frames = _HOST_FRAMES[key]
-    out = np.asarray(frames[np.asarray(rows, dtype=np.int64)])
-    # Drop this process's mapped pages again: a random batch touches pages all over the file,
-    # and without this the mapped pages count in RSS until the whole cache (19.6 GB for a
-    # 1x image set) is resident. They stay in the page cache, so the next read is cheap.
-    handle = getattr(frames, "_mmap", None)
-    if handle is not None and hasattr(mmap, "MADV_DONTNEED"):
-        with contextlib.suppress(OSError, ValueError):
-            handle.madvise(mmap.MADV_DONTNEED)
-    return out
+    def close(self) -> None:
+        """Release the host-frame entry now (no-op without one); batches of this data (or any
+        copy of it) cannot be drawn afterwards. Dropping the last copy releases it too."""
+        if self.host_frames is not None:
+            HOST_FRAMES.release(self.host_frames)
 
 
 def take_obs(data: DeviceData, rows: jax.Array) -> jax.Array:
     """``data.obs[rows]``, read from the host map when the frames stay on the host."""
     if data.host_frames is None:
         return data.obs[rows]
-    frames = _HOST_FRAMES[data.host_frames]
+    frames = HOST_FRAMES.get(data.host_frames)
     shape = jax.ShapeDtypeStruct((*rows.shape, *frames.shape[1:]), frames.dtype)
     return jax.pure_callback(
         partial(_gather_host_frames, data.host_frames), shape, rows, vmap_method="sequential"
@@ -101,19 +189,20 @@ def device_data(
     baseline asks for them (``split.success`` is not touched otherwise). ``normalizer`` (state
     observations only) standardises the observations and the success examples once, on the
     host, so every batch state, hindsight future and example the networks see is standardised.
+    A memory-mapped image split stays mapped (a :data:`HOST_FRAMES` entry, released when the
+    returned data and its copies are dropped, or by :meth:`DeviceData.close`).
     """
     lengths = np.asarray(split.lengths)
     if lengths.min(initial=1) < 1:
         raise ValueError("every episode needs at least one action for hindsight sampling")
-    host_frames = None
+    mapped = None
     if use_images:
         if split.images is None or examples.images is None:
             raise ValueError("image training needs images in the split and in the success examples")
         if isinstance(split.images, np.memmap) and split.images.dtype == np.uint8:
             # A memory-mapped split (``load(..., lazy="mmap")``, or "auto" when the frames
             # do not fit in memory) stays mapped: each batch's frames are read from the map.
-            host_frames = id(split.images)
-            _HOST_FRAMES[host_frames] = split.images
+            mapped = split.images
             obs = np.zeros((0, *split.images.shape[1:]), np.uint8)
         else:
             obs = np.asarray(split.images, dtype=np.uint8)
@@ -132,16 +221,18 @@ def device_data(
         if split.success is None:
             raise ValueError("the oracle-reward baseline needs the split's success flags")
         success = jnp.asarray(np.asarray(split.success, dtype=bool))
-    return DeviceData(
-        obs=jnp.asarray(obs),
-        actions=jnp.asarray(split.actions, dtype=jnp.float32),
-        lengths=jnp.asarray(lengths, dtype=jnp.int32),
-        obs_starts=jnp.asarray(split.obs_starts, dtype=jnp.int32),
-        act_starts=jnp.asarray(split.act_starts, dtype=jnp.int32),
-        examples=jnp.asarray(ex),
-        success=success,
-        host_frames=host_frames,
-    )
+    arrays = {
+        "obs": jnp.asarray(obs),
+        "actions": jnp.asarray(split.actions, dtype=jnp.float32),
+        "lengths": jnp.asarray(lengths, dtype=jnp.int32),
+        "obs_starts": jnp.asarray(split.obs_starts, dtype=jnp.int32),
+        "act_starts": jnp.asarray(split.act_starts, dtype=jnp.int32),
+        "examples": jnp.asarray(ex),
+        "success": success,
+    }
+    # Registered last, once nothing can fail: the returned data takes the entry's first use.
+    host_frames = None if mapped is None else HOST_FRAMES.add(mapped)
+    return DeviceData(**arrays, host_frames=host_frames)
 
 
 # ================================================================================ samplers
