@@ -150,7 +150,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from laeo_data import hub, paths, recipes
+    from laeo_data import catalog, paths, recipes
 
     recipe = None
     if not paths.looks_like_path(args.name):
@@ -164,7 +164,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(recipe.raw, indent=2, sort_keys=True))
         return 0
-    dataset = hub.load(args.name, build=False)
+    dataset = catalog.load(args.name, build=False)
     print(dataset.summary() if hasattr(dataset, "summary") else dataset)
     _print_reference_scores(args.name)
     if args.json:
@@ -222,10 +222,10 @@ def _print_reference_scores(name: str) -> None:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from laeo_data import hub
+    from laeo_data import catalog
 
     for name in args.names:
-        report = hub.verify(name) or {}
+        report = catalog.verify(name) or {}
         print(f"{name}: OK")
         if report.get("path"):
             print(f"  file     {report['path']}")
@@ -244,12 +244,12 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_minari(args: argparse.Namespace) -> int:
-    from laeo_data import hub, minari_io
+    from laeo_data import catalog, minari_io
 
     minari_io.require_minari()  # before loading anything
     if args.dataset_id is not None:
         minari_io.check_dataset_id(args.dataset_id)
-    dataset = hub.load(args.name, build=False)
+    dataset = catalog.load(args.name, build=False)
     dataset_id = args.dataset_id or minari_io.minari_dataset_id(dataset.name or args.name)
     env, why = (None, "--no-env-spec") if args.no_env_spec else minari_io.default_env_spec(dataset)
     out = minari_io.export_minari(dataset, dataset_id, env=env)
@@ -283,14 +283,14 @@ def _cmd_import_minari(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from laeo_data import hub
+    from laeo_data import catalog
 
     out = Path(args.filmstrip).expanduser() if args.filmstrip else None
     if out is not None:
         if out.suffix.lower() != ".png":
             raise UsageError(f"--filmstrip {out}: a filmstrip is a PNG; end the file name in .png")
         _check_output_file(out, "--filmstrip")
-    dataset = hub.load(args.name, build=False)
+    dataset = catalog.load(args.name, build=False)
     split = getattr(dataset, args.split)
     if not 0 <= args.episode < split.num_episodes:
         raise UsageError(

@@ -239,7 +239,7 @@ def rebuild(recipe: Recipe) -> FingerprintCheck:
 def _rebuild_digest(key: str) -> str:
     # Recipes sharing a stream (a render recipe and its source, a _small variant) share this.
     env_id, env_kwargs, seed, noise, indices, n_expert, settle = json.loads(key)
-    env = collect._make_env(env_id, env_kwargs)
+    env = collect.make_env(env_id, env_kwargs)
     try:
         schedule = collect.policy_model(*noise)
         episodes = collect.collect_episodes(env, seed, indices, schedule)

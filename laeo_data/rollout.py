@@ -188,7 +188,7 @@ def rollout(
     innovation = np.sqrt(1.0 - rho**2) * gaussian_std
     noise = np.zeros(env.action_space.shape)
     # The env's observation is its state vector: record it instead of computing it twice.
-    obs_is_state = _observation_is_state(env)
+    obs_is_state = observation_is_state(env)
     states, actions, success, qposes, qvels = [], [], [], [], []
 
     def record(obs: Any, info: dict[str, Any]) -> None:
@@ -252,7 +252,7 @@ class _ActorAsExpert:
 _PASS_THROUGH_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
 
 
-def _observation_is_state(env: Any) -> bool:
+def observation_is_state(env: Any) -> bool:
     """Whether ``env``'s observations are exactly its ``state()`` vectors (the LAEO state envs
     declare it; any other wrapper in between may change them, so then they are not)."""
     while env is not env.unwrapped:

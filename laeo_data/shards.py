@@ -139,7 +139,9 @@ def run_job(job: Job) -> Result:
     return job.run()
 
 
-def _make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+def make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    """``gym.make(env_id, **env_kwargs)`` with the ``LAEO/...`` ids registered first (also in a
+    fresh worker process), as every collection and fingerprint rollout makes its env."""
     import gymnasium as gym
 
     from laeo_data.envs import register_envs
@@ -165,7 +167,7 @@ class _EnvCache:
         key = json.dumps([env_id, env_kwargs], sort_keys=True, default=repr)
         env = self._envs.pop(key, None)
         if env is None:
-            env = _make_env(env_id, env_kwargs)
+            env = make_env(env_id, env_kwargs)
         self._envs[key] = env  # most recently used last
         while len(self._envs) > self.size:
             self._envs.pop(next(iter(self._envs))).close()
@@ -197,7 +199,7 @@ def _job_env(job: Job) -> Iterator[Any]:
     if _STATE.envs is not None:
         yield _STATE.envs.get(job.env_id, job.env_kwargs)
         return
-    env = _make_env(job.env_id, job.env_kwargs)
+    env = make_env(job.env_id, job.env_kwargs)
     try:
         yield env
     finally:

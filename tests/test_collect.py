@@ -162,16 +162,16 @@ def test_a_process_reuses_its_env_across_shards_and_the_data_do_not_change(tmp_p
     jobs = _jobs(6, 2)
     fresh = [collect.run_job(job) for job in jobs]  # outside a run: a new env per shard
     made = []
-    real = collect._make_env
+    real = shard_module.make_env
 
     def counting(env_id, env_kwargs):
         made.append(env_id)
         return real(env_id, env_kwargs)
 
-    monkeypatch.setattr(shard_module, "_make_env", counting)
+    monkeypatch.setattr(shard_module, "make_env", counting)
     shards = collect.run_shards(jobs, tmp_path, workers=1, progress=False)
     assert made == ["LAEO/FetchReach-v0"]  # one env for the three shards
-    assert collect._STATE.envs is None  # ... closed when the run ends
+    assert shard_module._STATE.envs is None  # ... closed when the run ends
     for one, other in zip(fresh, shards, strict=True):
         for key in one:
             np.testing.assert_array_equal(one[key], other[key], err_msg=key)
@@ -180,7 +180,7 @@ def test_a_process_reuses_its_env_across_shards_and_the_data_do_not_change(tmp_p
 @pytest.mark.slow
 def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatch):
     pools = []
-    real = collect._new_pool
+    real = shard_module._new_pool
 
     def counting(workers):
         pools.append(workers)
@@ -195,7 +195,7 @@ def test_a_session_keeps_one_worker_pool_for_all_its_rounds(tmp_path, monkeypatc
         # One job only: it still goes to the session's warm workers, not to a new process.
         second = collect.run_shards(_jobs(2, 2, seed=9), tmp_path / "b", workers=2, progress=False)
     assert pools == [2]
-    assert collect._STATE.session is None and collect._STATE.envs is None
+    assert shard_module._STATE.session is None and shard_module._STATE.envs is None
     with collect.session():  # never more processes than a round has jobs
         collect.run_shards(_jobs(2, 2, seed=9), tmp_path / "c", workers=2, progress=False)
     assert pools == [2]  # one job and no pool yet: it ran in this process
@@ -209,11 +209,11 @@ def test_observations_are_recorded_as_states_only_when_they_are_the_states():
     import gymnasium as gym
 
     env = gym.make("LAEO/FetchReach-v0")
-    assert collect._observation_is_state(env)
-    assert not collect._observation_is_state(gym.make("LAEO/FetchReachImage-v0"))
+    assert collect.observation_is_state(env)
+    assert not collect.observation_is_state(gym.make("LAEO/FetchReachImage-v0"))
     # A wrapper that changes the observations: the rollout must still record state().
     shifted = gym.wrappers.TransformObservation(env, lambda obs: obs + 1.0, env.observation_space)
-    assert not collect._observation_is_state(shifted)
+    assert not collect.observation_is_state(shifted)
     _, rng_a = collect.episode_streams(0, 0)
     _, rng_b = collect.episode_streams(0, 0)
     params = NOISE.draw(rng_a)
@@ -265,14 +265,20 @@ def test_builds_in_two_threads_never_share_an_env_or_a_session(tmp_path):
     seen = {}
 
     def other_thread():
-        seen["session"], seen["envs"] = collect._STATE.session, collect._STATE.envs
+        seen["session"], seen["envs"] = shard_module._STATE.session, shard_module._STATE.envs
         shards = collect.run_shards(_jobs(2, 1), tmp_path / "thread", workers=1, progress=False)
         seen["lengths"] = [s["lengths"].tolist() for s in shards]
 
     with collect.session():
-        env = collect._STATE.envs.get("LAEO/FetchReach-v0", {})
+        env = shard_module._STATE.envs.get("LAEO/FetchReach-v0", {})
         thread = threading.Thread(target=other_thread)
         thread.start()
         thread.join()
-        assert collect._STATE.envs.get("LAEO/FetchReach-v0", {}) is env  # still this thread's
+        assert shard_module._STATE.envs.get("LAEO/FetchReach-v0", {}) is env  # still this thread's
     assert seen == {"session": None, "envs": None, "lengths": [[50], [50]]}
+
+
+def test_collect_re_exports_no_private_names_and_every_listed_name_exists():
+    assert [n for n in collect.__all__ if n.startswith("_")] == []
+    assert all(hasattr(collect, n) for n in collect.__all__)
+    assert collect.make_env is shard_module.make_env  # the fingerprint's env maker is public

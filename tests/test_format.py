@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import laeo_data
-from laeo_data import fileio, hub, paths
+from laeo_data import catalog, fileio, paths
 from laeo_data import format as fmt
 from laeo_data.dataset import (
     DatasetError,
@@ -521,8 +521,8 @@ def test_recipe_names_build_hook(tmp_path, monkeypatch):
         versions=lambda n: [1] if n == "fetch_fake" else [],
         get_recipe=lambda n: types.SimpleNamespace(version=1),
     )
-    monkeypatch.setattr(hub, "recipes", fake)
-    monkeypatch.setattr(hub, "builder", types.SimpleNamespace(build=build))
+    monkeypatch.setattr(catalog, "recipes", fake)
+    monkeypatch.setattr(catalog, "builder", types.SimpleNamespace(build=build))
     with pytest.raises(DatasetError, match="laeo-data build fetch_fake"):
         laeo_data.load("fetch_fake", build=False, quiet=True)
     with pytest.raises(DatasetError, match="fetch_fake"):
@@ -547,8 +547,8 @@ def test_a_name_means_its_latest_recipe_version(tmp_path, monkeypatch, capsys):
         known_names=lambda: ["versioned"],
         versions=lambda n: [1, 2] if n == "versioned" else [],
     )
-    monkeypatch.setattr(hub, "recipes", fake)
-    monkeypatch.setattr(hub, "builder", types.SimpleNamespace(build=build))
+    monkeypatch.setattr(catalog, "recipes", fake)
+    monkeypatch.setattr(catalog, "builder", types.SimpleNamespace(build=build))
     write(paths.dataset_path("versioned", 1))
     capsys.readouterr()
     ds = laeo_data.load("versioned")
@@ -565,7 +565,7 @@ def test_a_name_means_its_latest_recipe_version(tmp_path, monkeypatch, capsys):
         laeo_data.load("versioned-v1", version=2, quiet=True)
     with pytest.raises(DatasetError, match=r"version 7 is not in .* and has no recipe"):
         laeo_data.load("versioned", version=7, quiet=True)
-    assert hub.resolve_path("versioned", version=2) == paths.dataset_path("versioned", 2)
+    assert catalog.resolve_path("versioned", version=2) == paths.dataset_path("versioned", 2)
 
 
 def test_parse_name():
@@ -659,3 +659,17 @@ def test_metadata_must_be_strict_json(tmp_path):
             metadata={"success_rate": float("nan")},
         )
     assert os.listdir(tmp_path) == []
+
+
+def test_the_old_hub_module_warns_and_forwards_to_the_catalog():
+    import importlib
+    import sys
+    import warnings
+
+    sys.modules.pop("laeo_data.hub", None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        old = importlib.import_module("laeo_data.hub")
+    assert any(issubclass(w.category, DeprecationWarning) for w in caught)
+    assert old.load is catalog.load and old.verify is catalog.verify
+    assert old.resolve_path is catalog.resolve_path

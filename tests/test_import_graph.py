@@ -388,14 +388,14 @@ def test_the_checker_sees_lazy_circles_hidden_imports_and_init_imports(tmp_path,
 # --------------------------------------------------------------------------------------------
 # The layers (docs/architecture.md): what a few load-bearing modules may import.
 
-#: laeo_data modules the file format may import (it never reaches up to recipes or the hub).
+#: laeo_data modules the file format may import (it never reaches up to recipes or the catalog).
 FORMAT_MAY_IMPORT = {
     "laeo_data.dataset",
     "laeo_data.paths",
     "laeo_data.fileio",
     "laeo_data.versions",
 }
-#: Collection (episodes, shards, splits) stands below the recipes and the hub.
+#: Collection (episodes, shards, splits) stands below the recipes and the catalog.
 COLLECTION = (
     "laeo_data.rollout",
     "laeo_data.behaviour",
@@ -407,6 +407,7 @@ COLLECTION = (
 ABOVE_COLLECTION = {
     "laeo_data.recipes",
     "laeo_data.build",
+    "laeo_data.catalog",
     "laeo_data.hub",
     "laeo_data.fingerprint",
     "laeo_data",

@@ -23,7 +23,7 @@ Design choices (measured on this machine, see ``benchmarks/bench_load.py``):
 
 Modules: ``schema`` (the field table), ``hashing`` (strict JSON, content hash), ``checks``
 (validation), ``files`` (opening files, reading metadata), ``writer``, ``reader`` and ``verify``.
-Loading *by name* (and building on first use) is :mod:`laeo_data.hub`'s job, not this package's.
+Loading *by name* (and building on first use) is :mod:`laeo_data.catalog`'s job, not this package's.
 """
 
 import os  # noqa: F401  (tests patch ``format.os`` / ``format.h5py`` module attributes)

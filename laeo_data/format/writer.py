@@ -37,6 +37,7 @@ from laeo_data.format.schema import (
     SOURCE_SPLIT_DTYPE,
     SPLIT_FIELDS,
     SPLITS,
+    SUCCESS_FIELDS,
     SUCCESS_GROUP,
 )
 from laeo_data.format.stats import WriteStats
@@ -302,8 +303,7 @@ class DatasetWriter:
                 )
             return value.astype(dtype)
 
-        g = self._file.create_group(SUCCESS_GROUP)
-        g.create_dataset("observations", data=obs)
+        images = None
         if examples.images is not None:
             images = np.asarray(examples.images, dtype=np.uint8)
             if images.ndim != 4 or len(images) != n:
@@ -311,12 +311,6 @@ class DatasetWriter:
                     f"success example images must be (N={n}, H, W, C), got {images.shape}",
                     path=self.path,
                 )
-            g.create_dataset(
-                "images",
-                data=images,
-                chunks=(min(IMAGE_CHUNK_FRAMES, n), *images.shape[1:]),
-                **self._filters(images.dtype),
-            )
         if examples.source_split is not None:
             labels = np.asarray(examples.source_split)
             if labels.shape != (n,):
@@ -342,9 +336,29 @@ class DatasetWriter:
                 path=self.path,
                 fix="use labels like 'train', 'val', 'scripted' or your own ASCII name",
             ) from None
-        g.create_dataset("source_split", data=split_names)
-        g.create_dataset("source_episode", data=provenance(examples.source_episode, -1, np.int64))
-        g.create_dataset("source_step", data=provenance(examples.source_step, -1, np.int64))
+        arrays: dict[str, np.ndarray | None] = {
+            "observations": obs,
+            "images": images,
+            "source_split": split_names,
+            "source_episode": provenance(examples.source_episode, -1, np.int64),
+            "source_step": provenance(examples.source_step, -1, np.int64),
+        }
+        # The schema's field table decides what is written, in its order (optional fields only
+        # when given); frame fields are chunked and filtered like the splits' images.
+        g = self._file.create_group(SUCCESS_GROUP)
+        for fld in SUCCESS_FIELDS:
+            value = arrays[fld.name]
+            if value is None:  # an optional field not given (required ones always have one)
+                continue
+            if fld.ndim == 4:
+                g.create_dataset(
+                    fld.name,
+                    data=value,
+                    chunks=(min(IMAGE_CHUNK_FRAMES, n), *value.shape[1:]),
+                    **self._filters(value.dtype),
+                )
+            else:
+                g.create_dataset(fld.name, data=value)
         judged = (
             judged_by
             or getattr(examples, "judged_by", None)
