@@ -1,5 +1,6 @@
 """``laeo`` command line: ``laeo quickstart``, ``laeo train DATASET``, ``laeo eval CHECKPOINT``,
-``laeo plot RUN_DIR ...``, ``laeo reproduce``.
+``laeo plot RUN_DIR ...``, ``laeo reproduce``, ``laeo reference scores|bc``
+(:mod:`laeo_algo.reference_cli`).
 
 Errors are one line on stderr (what is wrong, the file or argument, the fix): exit status 1 for
 runtime errors (a bad dataset or checkpoint, a failed run), 2 for usage errors (bad arguments,
@@ -510,6 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--scale", default="cpu", choices=list(SCALES))
     rr.add_argument("--out", default="docs/results")
     rr.set_defaults(func=_report)
+    from laeo_algo.reference_cli import add_reference_parser
+
+    add_reference_parser(sub, parents=[common])  # reference scores|bc
     from laeo_algo.online.cli import add_online_parser
 
     add_online_parser(sub, parents=[common])

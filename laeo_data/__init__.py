@@ -8,7 +8,11 @@ from laeo_data.catalog import load, verify  # noqa: E402
 from laeo_data.dataset import Dataset, DatasetError, Split, SuccessExamples  # noqa: E402
 from laeo_data.envs import ENV_IDS, register_envs, scripted_expert  # noqa: E402
 from laeo_data.format import write_dataset  # noqa: E402
-from laeo_data.reference import ReferenceScores, normalized_score, reference_scores  # noqa: E402
+from laeo_data.reference_scores import (  # noqa: E402
+    ReferenceScores,
+    normalized_score,
+    reference_scores,
+)
 from laeo_data.versions import __version__  # noqa: E402
 
 register_envs()

@@ -1,4 +1,5 @@
-"""``laeo-data``: list, build, inspect, show and verify named datasets; convert to and from Minari.
+"""``laeo-data``: list, build, inspect, show and verify named datasets; convert to and from Minari;
+the dataset cards' measured facts (``cards``, ``fresh-load``: :mod:`laeo_data.curation`).
 
 Errors are one line on stderr (what is wrong, the file or argument, the fix): exit status 1 for
 runtime errors (a bad file, a failed build), 2 for usage errors (bad arguments, unknown names).
@@ -201,10 +202,10 @@ def _print_recipe(recipes: Any, recipe: Any) -> None:
 
 def _print_reference_scores(name: str) -> None:
     """The dataset card's reference scores, when the name has a recipe that records them."""
-    from laeo_data import reference
+    from laeo_data.reference_scores import reference_scores
 
     try:
-        scores = reference.reference_scores(name)
+        scores = reference_scores(name)
     except KeyError as err:
         print(f"reference scores: none ({err.args[0] if err.args else err})")
         return
@@ -514,6 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
     fp.add_argument("action", choices=["check", "record"])
     fp.add_argument("names", nargs="*", help="default for check: every version of every recipe")
     fp.set_defaults(func=_cmd_fingerprint)
+    from laeo_data.curation import add_curation_parsers
+
+    add_curation_parsers(sub, parents=[common])  # cards, fresh-load
     return parser
 
 

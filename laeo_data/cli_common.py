@@ -1,5 +1,6 @@
 """What the ``laeo-data`` and ``laeo`` command lines share: exit codes, the usage-error type,
-integer argument parsing and the one-line error report around a subcommand."""
+integer argument parsing, the one-line error report around a subcommand and where results go
+(``--out DIR`` / ``--project-results``)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import os
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
@@ -70,3 +72,43 @@ def run_command(
         traceback.print_exception(error)
     print(f"{prog} {args.command}: error: {one_line(error)}", file=sys.stderr)
     return code
+
+
+def add_results_options(parser: argparse.ArgumentParser, project: str) -> None:
+    """``--out DIR`` (default ``$LAEO_RESULTS_DIR`` or ``~/.laeo/results``) or
+    ``--project-results`` (the checkout's ``project`` folder, e.g. ``docs/results``): where a
+    command writes its results; :func:`results_out` reads them back."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="results folder (default $LAEO_RESULTS_DIR or ~/.laeo/results)",
+    )
+    group.add_argument(
+        "--project-results",
+        action="store_const",
+        const=project,
+        default=None,
+        help=f"write the project's own results: {project}/ of this source checkout",
+    )
+
+
+def results_out(args: argparse.Namespace) -> Path:
+    """The results folder :func:`add_results_options` chose; ``UsageError`` when
+    ``--project-results`` is given outside a source checkout or the folder is a file."""
+    from laeo_data import paths
+
+    if args.project_results is not None:
+        checkout = paths.checkout_dir()
+        if checkout is None:
+            raise UsageError(
+                "--project-results writes into a source checkout of laeo, and this one is "
+                "installed from a wheel; pass --out DIR"
+            )
+        out = checkout / args.project_results
+    else:
+        out = Path(args.out).expanduser() if args.out is not None else paths.results_dir()
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a directory; pass a directory path")
+    return out

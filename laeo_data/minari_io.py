@@ -313,12 +313,13 @@ def reference_returns(dataset: Dataset) -> tuple[float, float] | None:
     """Minari's ``(ref_min_score, ref_max_score)`` of a named dataset: the mean episode
     returns of random and expert policies in the exported reward (the per-step success flag),
     from the dataset card; ``None`` for data without a recipe or without measured scores."""
-    from laeo_data import recipes, reference
+    from laeo_data import recipes
+    from laeo_data.reference_scores import reference_scores
 
     name, version = dataset.name, dataset.metadata.get("dataset_version")
     try:
         recipe = recipes.get_recipe(name, version)
-        scores = reference.reference_scores(recipe)
+        scores = reference_scores(recipe)
     except (KeyError, ValueError, TypeError):
         return None
     if scores.random_return is None or scores.expert_return is None:

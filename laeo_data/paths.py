@@ -5,6 +5,11 @@ Data root: ``$LAEO_DATA_DIR``, default ``~/.laeo/datasets``. Each dataset versio
 ``"name-v3"`` pins version 3, and anything that looks like a path (has a directory separator or
 an ``.h5`` suffix, or exists) is used as it is.
 
+Results root (what the experiments and the curation commands write: ``laeo reproduce``,
+``laeo investigate``, ``laeo reference``, ``laeo-data cards``): ``$LAEO_RESULTS_DIR``, default
+``~/.laeo/results``, outside any checkout; ``--project-results`` picks the checkout's own
+folders instead (:func:`checkout_dir`).
+
 Temporary files of writers in progress are named ``.<final name>.<pid>.<random>.tmp`` (hidden,
 no ``.h5`` suffix; :mod:`laeo_data.fileio`), so name resolution can never pick up a half-written
 file.
@@ -23,6 +28,8 @@ from laeo_data.fileio import clean_stale_temps, file_lock, fsync_dir, temp_path_
 
 DATA_DIR_ENV = "LAEO_DATA_DIR"
 DEFAULT_DATA_DIR = "~/.laeo/datasets"
+RESULTS_DIR_ENV = "LAEO_RESULTS_DIR"
+DEFAULT_RESULTS_DIR = "~/.laeo/results"
 SUFFIX = ".h5"
 
 _FILE_RE = re.compile(r"^(?P<name>[^.][^/]*?)-v(?P<version>\d+)\.h5$")
@@ -109,10 +116,28 @@ def resolve(spec: str, root: str | os.PathLike[str] | None = None) -> Path | Non
     return versions.get(version)
 
 
+def results_dir() -> Path:
+    """Where results go by default: ``$LAEO_RESULTS_DIR`` or ``~/.laeo/results`` (not created
+    here), never the checkout (``--project-results`` writes there, :func:`checkout_dir`)."""
+    return Path(os.environ.get(RESULTS_DIR_ENV) or DEFAULT_RESULTS_DIR).expanduser()
+
+
+def checkout_dir() -> Path | None:
+    """The source checkout these packages run from (its ``pyproject.toml`` and ``datasets/``
+    next to the package), or ``None`` for an installed wheel."""
+    checkout = Path(__file__).resolve().parents[1]
+    if (checkout / "pyproject.toml").is_file() and (checkout / "datasets").is_dir():
+        return checkout
+    return None
+
+
 __all__ = [
     "DATA_DIR_ENV",
     "DEFAULT_DATA_DIR",
+    "DEFAULT_RESULTS_DIR",
+    "RESULTS_DIR_ENV",
     "SUFFIX",
+    "checkout_dir",
     "clean_stale_temps",
     "data_dir",
     "dataset_path",
@@ -123,14 +148,15 @@ __all__ = [
     "looks_like_path",
     "parse_name",
     "resolve",
+    "results_dir",
     "temp_path_for",
 ]
 
 
 def recipe_dir() -> Path:
     """Where the recipe files are: the repository's ``datasets/`` or the packaged copy."""
-    checkout = Path(__file__).resolve().parents[1]
-    if (checkout / "pyproject.toml").is_file() and (checkout / "datasets").is_dir():
+    checkout = checkout_dir()
+    if checkout is not None:
         return checkout / "datasets"  # a source checkout (editable install)
     import importlib.resources
 

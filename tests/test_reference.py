@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 import laeo_data
-from laeo_algo.reference import measure
-from laeo_data import cli, recipes, reference
+from laeo_algo.measure_reference import measure
+from laeo_data import cli, recipes
+from laeo_data.reference_scores import EVAL_SEED
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
@@ -19,7 +20,7 @@ def test_every_named_dataset_has_measured_reference_scores(name):
     scores = laeo_data.reference_scores(name)
     stored = recipes.get_recipe(name).reference_scores
     assert stored["episodes"] >= 50
-    assert f"reset seeds from {reference.EVAL_SEED}" in scores.protocol.replace(
+    assert f"reset seeds from {EVAL_SEED}" in scores.protocol.replace(
         "seeds 1", "seeds from 1"
     )
     assert 0.0 <= scores.random < scores.expert <= 1.0
@@ -38,7 +39,7 @@ def test_recorded_scores_are_what_the_protocol_measures():
     again = measure(recipe.env_id, recipe.env_kwargs, episodes=stored["episodes"])
     assert again["protocol"] == stored["protocol"], (
         "the evaluation protocol changed since the reference scores were measured; re-measure "
-        "them: python benchmarks/reference_scores.py --write"
+        "them: laeo reference scores --write"
     )
     assert again["random"] == stored["random"]
     assert again["expert"] == stored["expert"]
@@ -49,7 +50,7 @@ def test_unknown_scores_say_how_to_measure_them():
     raw.pop("reference_scores")
     recipe = recipes.parse_recipe(raw | {"name": "no_scores"})
     assert recipe.reference_scores is None
-    with pytest.raises(KeyError, match=r"no_scores: .*benchmarks/reference_scores\.py --write"):
+    with pytest.raises(KeyError, match=r"no_scores: .*`laeo reference scores no_scores --write`"):
         laeo_data.reference_scores(recipe)
     with pytest.raises(KeyError, match="fetch_push_medium"):  # lists the known names
         laeo_data.reference_scores("fetch_psh_medium")
