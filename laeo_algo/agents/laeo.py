@@ -421,6 +421,15 @@ class LAEOAgent(AgentBase):
         return regularised_actor_loss(cfg.bc_coef, nll, q, dist.std)
 
     # ----------------------------------------------------------------------------- update
+    def draw_batch(self, key: jax.Array, data: DeviceData) -> Batch:
+        """One step's hindsight minibatch (a subclass may transform it, e.g. the online agent
+        keeps only the goal dimensions of the futures)."""
+        cfg = self.config
+        td = cfg.critic_variant == "td_infonce"
+        return sample_batch(
+            key, data, self.batch_size, cfg.discount, cfg.distinct_episodes, with_next=td
+        )
+
     def update(
         self, state: TrainState, data: DeviceData
     ) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -428,9 +437,7 @@ class LAEOAgent(AgentBase):
         key = jax.random.fold_in(state.rng, state.step)
         k_batch, k_actor = jax.random.split(key)
         td = cfg.critic_variant == "td_infonce"
-        batch = sample_batch(
-            k_batch, data, self.batch_size, cfg.discount, cfg.distinct_episodes, with_next=td
-        )
+        batch = self.draw_batch(k_batch, data)
 
         def total_loss(params: dict[str, Any]) -> tuple[jax.Array, dict[str, jax.Array]]:
             # One backward pass for both networks: the actor term sees the critic only through

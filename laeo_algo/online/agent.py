@@ -23,23 +23,60 @@ from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from laeo_algo.agents.base import TrainState
 from laeo_algo.agents.gcrl import GCRLAgent, GCRLConfig
 from laeo_algo.agents.laeo import q_values
-from laeo_algo.sampling import Batch
+from laeo_algo.sampling import Batch, DeviceData
 
 
 @dataclass(frozen=True)
 class OnlineAgentConfig(GCRLConfig):
-    """:class:`GCRLConfig` plus ``target_entropy`` (``None``: no entropy term)."""
+    """:class:`GCRLConfig` plus ``target_entropy`` (``None``: no entropy term) and
+    ``goal_dims``.
+
+    ``goal_dims`` (``None``: every dimension) are the state dimensions a goal specifies, as the
+    reference's ``start_index:end_index`` did (FetchPush: the block's position, ``3,4,5``;
+    FetchReach: the gripper's, ``0,1,2``): every hindsight future and the actors' goal keep
+    those dimensions and have the others set to 0, so the critic learns to reach the goal
+    dimensions only and the actor reads ``[s, masked goal]`` (the input width is unchanged,
+    and so is the npz actor: its stored goal is the masked one).
+    """
 
     target_entropy: float | None = None
+    goal_dims: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
             raise ValueError(f"target_entropy must be finite or None, got {self.target_entropy}")
+        if self.goal_dims is not None:
+            dims = self.goal_dims
+            if not dims or any(
+                isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in dims
+            ):
+                raise ValueError(
+                    f"goal_dims must be a non-empty tuple of state indices >= 0, got {dims!r}"
+                )
+            if len(set(dims)) != len(dims):
+                raise ValueError(f"goal_dims must not repeat an index, got {dims!r}")
+
+
+def goal_mask(goal_dims: tuple[int, ...] | None, state_dim: int) -> np.ndarray | None:
+    """The float32 0/1 mask of ``goal_dims`` over a ``state_dim`` state (``None``: no mask);
+    ``ValueError`` naming the index when one is out of range."""
+    if goal_dims is None:
+        return None
+    bad = [d for d in goal_dims if d >= state_dim]
+    if bad:
+        raise ValueError(
+            f"goal_dims {bad} out of range for a {state_dim}-dimensional state "
+            f"(indices 0..{state_dim - 1})"
+        )
+    mask = np.zeros(state_dim, np.float32)
+    mask[list(goal_dims)] = 1.0
+    return mask
 
 
 def tanh_gaussian_sample(
@@ -62,6 +99,14 @@ class OnlineGCRLAgent(GCRLAgent):
     config_class: ClassVar[type[OnlineAgentConfig]] = OnlineAgentConfig
     presets: ClassVar[dict[str, OnlineAgentConfig]] = {}
     config: OnlineAgentConfig
+
+    def draw_batch(self, key: jax.Array, data: DeviceData) -> Batch:
+        """The hindsight batch with its futures (the goals) masked to ``goal_dims``."""
+        batch = super().draw_batch(key, data)
+        mask = goal_mask(self.config.goal_dims, batch.future.shape[-1])
+        if mask is None:
+            return batch
+        return batch.replace(future=batch.future * jnp.asarray(mask, batch.future.dtype))
 
     def init(self, key: jax.Array) -> TrainState:
         state = super().init(key)
