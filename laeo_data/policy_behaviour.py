@@ -4,7 +4,10 @@ The paper's data were the evaluator episodes of an online goal-conditioned contr
 recorded over its training. A ``policy`` behaviour names such a run (a folder of npz actors, as
 ``laeo online`` writes them, or one shipped under ``datasets/agents/``) and the checkpoints to
 roll out with their shares; each episode picks one checkpoint and runs its deterministic (mode)
-action ``tanh(mean)`` (:mod:`laeo_data.policy_npz`) on the task's goal. Optional zero-mean noise
+action ``tanh(mean)`` (:mod:`laeo_data.policy_npz`) on the task's goal: the file's fixed goal,
+or, for an actor of goal mode ``per_reset``, the episode's own goal (the scripted expert's final
+state from the episode's reset, :mod:`laeo_data.goals`, the rule the trainer's actors and
+evaluator use). Optional zero-mean noise
 (``gaussian_std``, ``random_action_prob``, ``noise_correlation``, as in v1/v2) is added on top,
 from the episode's own stream.
 
@@ -29,6 +32,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -167,9 +171,22 @@ class PolicyBehaviour(CheckpointMixture):
         the actor itself decides, :meth:`actor`)."""
         return self.draw(rng), np.zeros(action_dim), None
 
-    def actor(self, params: np.ndarray) -> Any:
-        """The mode policy ``obs -> action`` of the episode's checkpoint."""
-        return self._policy(int(params[len(NOISE_PARAMS)])).act_float64
+    def actor(self, params: np.ndarray, goal: np.ndarray | None = None) -> Any:
+        """The mode policy ``obs -> action`` of the episode's checkpoint; ``goal``: the
+        episode's goal (needed when :meth:`needs_goal`)."""
+        policy = self._policy(int(params[len(NOISE_PARAMS)]))
+        if goal is None and not policy.policy.per_reset:
+            return policy.act_float64
+        return partial(policy.act_float64, goal=policy.policy.episode_goal(goal))
+
+    def needs_goal(self, params: np.ndarray) -> bool:
+        """Whether the episode's checkpoint acts on a goal of its own reset (``per_reset``)."""
+        return self._policy(int(params[len(NOISE_PARAMS)])).policy.per_reset
+
+    @property
+    def any_per_reset(self) -> bool:
+        """Whether some checkpoint acts on per-reset goals."""
+        return any(self._policy(i).policy.per_reset for i in range(len(self.checkpoints)))
 
     def _policy(self, index: int) -> _Float64Policy:
         cache = self.__dict__.setdefault("_loaded", {})  # per process: workers load lazily
@@ -177,14 +194,21 @@ class PolicyBehaviour(CheckpointMixture):
             cache[index] = _Float64Policy(NpzPolicy.load(self.checkpoints[index].path))
         return cache[index]
 
-    def check_env(self, obs_dim: int, action_dim: int) -> None:
-        """Raise if a checkpoint's actor does not fit the env's observations and actions."""
+    def check_env(self, obs_dim: int, action_dim: int, goal_per_reset: bool = False) -> None:
+        """Raise if a checkpoint's actor does not fit the env's observations and actions, or
+        has a fixed goal where the env's goal varies per reset (``goal_per_reset``)."""
         for i in range(len(self.checkpoints)):
             p = self._policy(i).policy
             if (p.obs_dim, p.action_dim) != (obs_dim, action_dim):
                 raise ValueError(
                     f"policy behaviour: {self.checkpoints[i].path} takes states of {p.obs_dim} "
                     f"and gives {p.action_dim} actions; the env has {obs_dim} and {action_dim}"
+                )
+            if goal_per_reset and not p.per_reset:
+                raise ValueError(
+                    f"policy behaviour: {self.checkpoints[i].path} acts on one fixed goal, but "
+                    "the env's goal varies per reset; roll out an actor trained with "
+                    "goal=per_reset"
                 )
 
     def __getstate__(self) -> dict[str, Any]:  # ship to workers without loaded actors
@@ -243,9 +267,14 @@ class _Float64Policy:
         self.inv_std = 1.0 / np.asarray(policy.obs_std, np.float64)
         self.goal = (np.asarray(policy.goal, np.float64) - self.mean) * self.inv_std
 
-    def act_float64(self, obs: np.ndarray) -> np.ndarray:
+    def act_float64(self, obs: np.ndarray, goal: np.ndarray | None = None) -> np.ndarray:
+        """The mode action on the file's goal, or on ``goal`` (raw, float32 as the trainer
+        stores states) when given."""
         s = (np.asarray(obs, np.float64) - self.mean) * self.inv_std
-        h = np.concatenate([s, np.broadcast_to(self.goal, s.shape)], axis=-1)
+        g = self.goal
+        if goal is not None:
+            g = (np.asarray(goal, np.float32).astype(np.float64) - self.mean) * self.inv_std
+        h = np.concatenate([s, np.broadcast_to(g, s.shape)], axis=-1)
         last = len(self.kernels) - 1
         for i, (k, b) in enumerate(zip(self.kernels, self.biases, strict=True)):
             h = h @ k + b

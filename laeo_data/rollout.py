@@ -16,6 +16,7 @@ import numpy as np
 
 from laeo_data.behaviour import BehaviourModel
 from laeo_data.format.schema import SPLIT_FIELDS
+from laeo_data.goals import ExpertGoals, goal_varies_per_reset
 from laeo_data.policy_behaviour import PolicyBehaviour
 
 #: Success-example rollouts use the recipe seed plus this, so they never coincide with episodes.
@@ -276,28 +277,40 @@ def collect_episodes(
     fingerprint check (:mod:`laeo_data.fingerprint`) uses this to rebuild a few episodes.
     """
     saved_actors = isinstance(noise, PolicyBehaviour)
+    goals = None
     if saved_actors:  # once per call: every checkpoint's actor must fit the env
-        noise.check_env(env.observation_space.shape[0], env.action_space.shape[0])
+        shape = (env.observation_space.shape[0], env.action_space.shape[0])
+        noise.check_env(*shape, goal_per_reset=goal_varies_per_reset(env))
+        if noise.any_per_reset:  # the expert's final state of each reset, in a copy of env
+            goals = ExpertGoals(env, cache_size=0)
     episodes = []
-    for index in indices:
-        reset_seed, rng = episode_streams(seed, index)
-        params, bias, transform = noise.episode(rng, env.action_space.shape[0])
-        actor, options = None, None
-        if saved_actors:
-            actor, options = noise.actor(params), dict(noise.reset_options) or None
-        episodes.append(
-            rollout(
-                env,
-                reset_seed,
-                params,
-                rng,
-                bias=bias,
-                transform=transform,
-                actor=actor,
-                reset_options=options,
-                stop_after_success=stop_after_success,
+    try:
+        for index in indices:
+            reset_seed, rng = episode_streams(seed, index)
+            params, bias, transform = noise.episode(rng, env.action_space.shape[0])
+            actor, options = None, None
+            if saved_actors:
+                options = dict(noise.reset_options) or None
+                goal = None
+                if goals is not None and noise.needs_goal(params):
+                    goal = goals(reset_seed, options)
+                actor = noise.actor(params, goal)
+            episodes.append(
+                rollout(
+                    env,
+                    reset_seed,
+                    params,
+                    rng,
+                    bias=bias,
+                    transform=transform,
+                    actor=actor,
+                    reset_options=options,
+                    stop_after_success=stop_after_success,
+                )
             )
-        )
+    finally:
+        if goals is not None:
+            goals.close()
     return episodes
 
 

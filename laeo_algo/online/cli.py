@@ -52,7 +52,7 @@ def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         default=[],
         metavar="FIELD=VALUE",
         help="set a config field, type-checked (repeatable): a field of OnlineConfig (e.g. "
-        "grad_steps_per_env_step=0.5, eval_every=10000) or of its agent (e.g. actor_lr=1e-5, "
+        "grad_steps_per_env_step=0.5, eval_every=10000, goal=per_reset) or of its agent (e.g. actor_lr=1e-5, "
         "min_std=0.1, target_entropy=none; agent.FIELD also works)",
     )
     o.add_argument("--no-progress", action="store_true", help="no progress line")
@@ -98,13 +98,16 @@ def run_ship(args: argparse.Namespace) -> None:
     )
 
 
-def _check_task(task: str) -> None:
+def _check_task(task: str, goal: str = "fixed") -> None:
+    """A registered state task; a fixed ``goal`` on a task whose goal varies per reset is
+    refused (one line naming ``--set goal=per_reset``)."""
     import gymnasium as gym
 
     import laeo_data  # noqa: F401  registers the LAEO ids
     from laeo_algo.errors import RunError
     from laeo_algo.evaluate import make_env
     from laeo_algo.online.trainer import check_task
+    from laeo_data.goals import goal_varies_per_reset
 
     try:
         gym.spec(task)
@@ -116,6 +119,11 @@ def _check_task(task: str) -> None:
     env = make_env(task)
     try:
         check_task(env, task)
+        if goal == "fixed" and goal_varies_per_reset(env):
+            raise UsageError(
+                f"TASK {task}: its goal varies per reset (the env declares goal_per_reset), so "
+                "one fixed goal is wrong; pass --set goal=per_reset"
+            )
     except RunError as err:
         raise UsageError(f"TASK {one_line(err)}") from None
     finally:
@@ -176,7 +184,7 @@ def run_online(args: argparse.Namespace) -> None:
     if args.preset not in PRESET_NAMES:
         raise UsageError(f"--preset {args.preset!r} is not an online preset; known: small, paper")
     config = resolve_config(args.preset, args.set, args.env_steps)
-    _check_task(args.task)
+    _check_task(args.task, config.goal)
     out = Path(args.out)
     _check_out(out)
     from laeo_algo.online.trainer import train_online

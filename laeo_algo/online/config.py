@@ -17,8 +17,11 @@ from typing import Any, Literal
 from laeo_algo.agents.gcrl import GCRLConfig
 from laeo_algo.evaluate import EVAL_SEED
 from laeo_algo.online.agent import OnlineAgentConfig
+from laeo_data.policy_npz import GOAL_MODES
 
 WeightsDtype = Literal["float32", "float16"]
+#: Where the actors' goal comes from (laeo_data.policy_npz.GOAL_MODES; docs/online.md, "The goal").
+GoalMode = Literal["fixed", "per_reset"]
 
 
 def _reference_agent() -> OnlineAgentConfig:
@@ -67,6 +70,9 @@ class OnlineConfig:
     eval_seed: int = EVAL_SEED
     goal_seed: int = 0  # reset seed of the scripted-expert rollout whose final state is the goal
     weights_dtype: WeightsDtype = "float32"  # of the saved actor npz files
+    # "fixed": one goal for the task (goal_seed's); "per_reset": each episode's own goal, the
+    # scripted expert's final state from that episode's reset (laeo_data.goals).
+    goal: GoalMode = "fixed"
 
     def __post_init__(self) -> None:
         if isinstance(self.agent, dict):  # from JSON
@@ -91,6 +97,8 @@ class OnlineConfig:
             raise ValueError(
                 f"weights_dtype must be float32 or float16, got {self.weights_dtype!r}"
             )
+        if self.goal not in GOAL_MODES:
+            raise ValueError(f"goal must be one of {', '.join(GOAL_MODES)}, got {self.goal!r}")
 
     def replace(self, **changes: Any) -> OnlineConfig:
         """A copy with some fields changed (validated); ``agent=`` may be a dict of changes."""

@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 from laeo_algo.evaluate import evaluate
 from laeo_algo.online.trainer import ACTORS_DIR, CURVE_NAME, KIND
 from laeo_data import fileio
+from laeo_data.goals import ExpertGoals, goal_conditioned
 from laeo_data.policy_npz import NpzPolicy, save_policy
 
 SHIPPED_KIND = "laeo_algo.online.shipped"
@@ -53,6 +54,7 @@ def ship_run(
         raise ValueError(f"dtype must be float16 or float32, got {dtype!r}")
     cfg = doc["config"]
     env = gym.make(doc["task"])
+    goals = ExpertGoals(env)  # per-reset goals, if an actor needs them (made on first use)
     tmp = dest.with_name(dest.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / ACTORS_DIR).mkdir(parents=True)
@@ -74,8 +76,11 @@ def ship_run(
             goal=source.goal,
             meta={**meta, "shipped_dtype": dtype},
             dtype=dtype,
+            goal_mode=source.goal_mode,
         )
-        res = evaluate(NpzPolicy.load(target), env, cfg["eval_episodes"], cfg["eval_seed"])
+        # A per-reset actor acts on each evaluation episode's own goal (laeo_data.goals).
+        act, run_env = goal_conditioned(NpzPolicy.load(target), env, goals)
+        res = evaluate(act, run_env, cfg["eval_episodes"], cfg["eval_seed"])
         points.append(
             {
                 "env_steps": point["env_steps"],
@@ -89,6 +94,7 @@ def ship_run(
             }
         )
     env.close()
+    goals.close()
     shipped = {
         "kind": SHIPPED_KIND,
         "task": doc["task"],

@@ -2,9 +2,11 @@
 
 ``train_online(task, seed=, out=, config=)`` runs, in one process:
 
-* ``num_envs`` actors in lockstep on the task's own fixed goal (:func:`goal_state`), sampling
-  the current stochastic policy ``pi(.|s, g)`` (one batched jitted call per env step); every
-  finished episode goes into the :class:`~laeo_algo.online.buffer.EpisodeBuffer`;
+* ``num_envs`` actors in lockstep on the task's own fixed goal (:func:`goal_state`) or, with
+  ``goal = "per_reset"``, on each episode's own goal (the scripted expert's final state from
+  that episode's reset: :mod:`laeo_data.goals`), sampling the current stochastic policy
+  ``pi(.|s, g)`` (one batched jitted call per env step); every finished episode goes into the
+  :class:`~laeo_algo.online.buffer.EpisodeBuffer`;
 * the GCRL agent's update (:class:`laeo_algo.agents.gcrl.GCRLAgent`: LAEO's critic, NCE loss
   and hindsight sampler over the buffer, the (s, g) actor; the reference's ``random_goals``
   form of the actor loss; optionally its adaptive entropy,
@@ -53,7 +55,7 @@ from laeo_algo.online.buffer import EpisodeBuffer
 from laeo_algo.online.config import OnlineConfig, get_online_config
 from laeo_algo.train import NonFiniteLossError
 from laeo_data import fileio
-from laeo_data.envs import scripted_expert
+from laeo_data.goals import ExpertGoals, expert_final_state, goal_conditioned, goal_varies_per_reset
 from laeo_data.policy_npz import NpzPolicy, save_policy
 
 KIND = "laeo_algo.online"
@@ -86,15 +88,9 @@ def goal_state(env: gym.Env, seed: int = 0, tries: int = 20) -> np.ndarray:
     block rotation) is in the range the critic sees in hindsight futures (docs/online.md).
     """
     for s in range(seed, seed + tries):
-        expert = scripted_expert(env)
-        obs, info = env.reset(seed=s)
-        expert.reset()
-        done, ok = False, False
-        while not done:
-            obs, _, term, trunc, info = env.step(expert(obs, info))
-            ok, done = bool(info["is_success"]), term or trunc
+        obs, ok = expert_final_state(env, s)
         if ok:
-            return np.asarray(obs, np.float32)
+            return obs
     raise RunError(f"the scripted expert did not end solved in {tries} resets from seed {seed}")
 
 
@@ -221,7 +217,17 @@ class _Run:
         self.eval_env = make_env(task)
         self.horizon, d, a = check_task(self.envs[0], task)
         self.options = evaluation_reset_options(self.eval_env)
+        self.per_reset = cfg.goal == "per_reset"
+        if not self.per_reset and goal_varies_per_reset(self.eval_env):
+            raise RunError(
+                f"{task}: its goal varies per reset (the env declares goal_per_reset); one fixed "
+                "goal is wrong here: train with --set goal=per_reset"
+            )
+        # fixed: the actors' goal; per_reset: a reference goal (the buffer's success example,
+        # the npz files' goal array), each episode acting on its own (laeo_data.goals).
         self.goal = goal_state(self.eval_env, cfg.goal_seed)
+        self.goals = ExpertGoals(self.eval_env) if self.per_reset else None
+        self.goal_unsolved = 0  # per_reset: training resets whose expert goal is not solved
         self.spec = DataSpec((d,), a, False, 1)
         self.agent = OnlineGCRLAgent(cfg.agent, self.spec)
         self.buffer = EpisodeBuffer(cfg.capacity(self.horizon), self.horizon, d, a, self.goal[None])
@@ -252,6 +258,17 @@ class _Run:
     def close(self) -> None:
         for env in [*self.envs, self.eval_env]:
             env.close()
+        if self.goals is not None:
+            self.goals.close()
+
+    def actor_goals(self, seeds: list[int]) -> jax.Array:
+        """The standardised goal of every actor's episode: the fixed goal, or (per_reset) the
+        goal of each reset ``(seed, options)``, ``(num_envs, d)``."""
+        if self.goals is None:
+            return self.goal_in
+        found = [self.goals.compute(s, self.options) for s in seeds]
+        self.goal_unsolved += sum(not ok for _, ok in found)
+        return jnp.asarray(self.transform(np.stack([g for g, _ in found])))
 
     # --------------------------------------------------------------------- one round
     def round(self) -> list[bool]:
@@ -260,12 +277,14 @@ class _Run:
         params = self.state.params["actor"]
         r = jnp.int32(self.rounds)
 
+        seeds = _draw_seeds(self.rng, self.cfg.num_envs)
+        goal_in = self.actor_goals(seeds)
+
         def policy(obs: np.ndarray, t: int) -> np.ndarray:
             x = jnp.asarray(self.transform(obs))
             k = self.actor_key
-            return np.asarray(_sample_actions(self.agent, params, x, self.goal_in, k, r, t))
+            return np.asarray(_sample_actions(self.agent, params, x, goal_in, k, r, t))
 
-        seeds = _draw_seeds(self.rng, self.cfg.num_envs)
         episodes = collect_round(self.envs, policy, seeds, self.options, self.horizon)
         for obs, acts, _ in episodes:
             self.buffer.add(obs, acts)
@@ -325,8 +344,10 @@ class _Run:
             mean,
             std,
             self.goal,
+            goal_mode=self.cfg.goal,
         )
-        res = evaluate(policy, self.eval_env, self.cfg.eval_episodes, self.cfg.eval_seed)
+        act, env = goal_conditioned(policy, self.eval_env, self.goals)
+        res = evaluate(act, env, self.cfg.eval_episodes, self.cfg.eval_seed)
         path = self.policy_file()
         point = {
             "env_steps": self.env_steps,
@@ -338,10 +359,20 @@ class _Run:
             "wall_s": round(self.timing["wall_s"], 3),
             "policy": str(path.relative_to(self.out)),
         }
+        if self.per_reset:  # evaluated episodes whose expert goal did not end solved
+            point["goal_unsolved"] = env.unsolved
         meta = {"task": self.task, "seed": self.seed, "min_std": self.cfg.agent.min_std}
         meta.update({k: point[k] for k in ("env_steps", "grad_steps", "success_rate", "stderr")})
         save_policy(
-            path, kernels, biases, obs_mean=mean, obs_std=std, goal=self.goal, meta=meta, dtype=dt
+            path,
+            kernels,
+            biases,
+            obs_mean=mean,
+            obs_std=std,
+            goal=self.goal,
+            meta=meta,
+            dtype=dt,
+            goal_mode=self.cfg.goal,
         )
         self.curve.append(point)
         self.next_eval = (self.env_steps // self.cfg.eval_every + 1) * self.cfg.eval_every
@@ -357,6 +388,7 @@ class _Run:
             "seed": self.seed,
             "config": self.cfg.to_dict(),
             "goal": self.goal.tolist(),
+            **({"goal_unsolved": self.goal_unsolved} if self.per_reset else {}),
             "eval_seed": self.cfg.eval_seed,
             "commands": self.commands,
             "points": self.curve,
@@ -381,6 +413,7 @@ class _Run:
             "rng": self.rng.bit_generator.state,
             "obs_norm": None if self.normalizer is None else self.normalizer.to_dict(),
             "goal": self.goal.tolist(),
+            "goal_unsolved": self.goal_unsolved,
             "buffer": buffer_name,
             "curve": self.curve,
             "timing": self.timing,
@@ -420,6 +453,7 @@ class _Run:
         self.normalizer = (
             None if meta["obs_norm"] is None else ObsNormalizer.from_dict(meta["obs_norm"])
         )
+        self.goal_unsolved = int(meta.get("goal_unsolved", 0))
         self.curve = list(meta["curve"])
         self.commands = list(meta.get("commands", []))
         self.timing = {k: float(v) for k, v in meta["timing"].items()}

@@ -38,6 +38,10 @@ class LAEOEnv(gym.Env):
     #: Dimension of ``state()`` (the observation of the state variant of the task).
     state_dim: int
 
+    #: Whether the task's solved state depends on the reset (a goal-conditioned actor then
+    #: needs a goal per episode: ``laeo_data.goals``); True for the random-X drawer.
+    goal_per_reset: ClassVar[bool] = False
+
     #: The MuJoCo model and data of the simulation (set by subclasses).
     model: Any
     data: Any

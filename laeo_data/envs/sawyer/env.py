@@ -402,6 +402,9 @@ class SawyerDrawerRandomXEnv(_DrawerEnv):
     "other").
     """
 
+    #: The solved state moves with the case: a goal-conditioned actor needs one goal per reset.
+    goal_per_reset: ClassVar[bool] = True
+
     def __init__(
         self,
         x_positions: str | list[float] | dict[str, float] = "train",
