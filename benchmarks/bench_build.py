@@ -16,7 +16,8 @@ Ratios: state build per worker / bare rollout; image build 2 workers / 1 worker;
 bare renderer. Every row also records CPU seconds (this process and its worker processes), so
 runs on a loaded machine can be read: wall-clock ratios there depend on the other load, CPU per
 episode much less. Ends with an *estimate* of the 1x image set's build time from the measured
-per-episode rate. Prints a table and writes ``benchmarks/results/bench_build.json``.
+per-episode rate. Prints a table and writes ``benchmarks/results/bench_build.json`` (and, from
+it, the planner's packaged rates ``laeo_algo/experiments/machine_rates.json``).
 """
 
 from __future__ import annotations
@@ -302,6 +303,10 @@ def main() -> None:
         )
     )
     print(f"wrote {args.out}")
+    if args.out.resolve() == RESULTS.resolve():  # the planner's rates derive from this file
+        from laeo_algo.experiments.rates import write_machine_rates
+
+        print(f"wrote {write_machine_rates()}")
 
 
 if __name__ == "__main__":

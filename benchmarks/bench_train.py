@@ -3,7 +3,8 @@
     python benchmarks/bench_train.py                 # default table (several minutes on 2 cores)
     python benchmarks/bench_train.py --only small-state --seconds 5 --no-jobs
 
-Writes benchmarks/results/bench_train.json. Synthetic data (random states / uint8 images with
+Writes benchmarks/results/bench_train.json (and, from it, the planner's packaged rates
+``laeo_algo/experiments/machine_rates.json``: laeo_algo.experiments.rates). Synthetic data (random states / uint8 images with
 50-step episodes) so the benchmark needs no dataset; the sampler and every loss term run exactly
 as in training.
 
@@ -251,6 +252,16 @@ def store_entry(path: Path, key: str, entry: dict[str, Any]) -> None:
     report[key] = {**entry, **load_record()}
     path.write_text(json.dumps(report, indent=2))
     print(f"\nwrote the {key} entry of {path}")
+    refresh_machine_rates(path)
+
+
+def refresh_machine_rates(path: Path) -> None:
+    """``laeo reproduce --plan``'s packaged machine rates derive from the committed results
+    file: rewrite them when that is the file just written (laeo_algo.experiments.rates)."""
+    if path.resolve() == RESULTS.resolve():
+        from laeo_algo.experiments.rates import write_machine_rates
+
+        print(f"wrote {write_machine_rates()}")
 
 
 LEARNING_RESULTS = Path(__file__).parent / "results" / "bench_train_learning.json"
@@ -415,6 +426,7 @@ def main() -> None:
     }
     args.out.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {args.out}")
+    refresh_machine_rates(args.out)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """``laeo`` command line: ``laeo quickstart``, ``laeo train DATASET``, ``laeo eval CHECKPOINT``,
-``laeo plot RUN_DIR ...``, ``laeo reproduce``, ``laeo reference scores|bc``
+``laeo plot RUN_DIR ...``, ``laeo online``; ``laeo reproduce``, ``laeo reproduce-report`` and
+``laeo investigate`` (:mod:`laeo_algo.experiments.cli`); ``laeo reference scores|bc``
 (:mod:`laeo_algo.reference_cli`).
 
 Errors are one line on stderr (what is wrong, the file or argument, the fix): exit status 1 for
@@ -315,39 +316,6 @@ def _quickstart(args: argparse.Namespace) -> None:
     print(report(result))
 
 
-def _reproduce(args: argparse.Namespace) -> None:
-    from laeo_algo.experiments.report import write_report
-    from laeo_algo.experiments.runner import run_experiments
-    from laeo_algo.experiments.specs import EXPERIMENTS
-
-    names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
-    # What the plan and the run share: which runs, where, how many at once.
-    common = {"data_root": args.data_dir, "groups": args.rows, "jobs": args.jobs}
-    if args.plan:
-        from laeo_algo.experiments.runner import plan
-
-        print(plan(names, args.scale, args.out, **common))
-        return
-    paths = run_experiments(
-        names,
-        args.scale,
-        args.out,
-        force=args.force,
-        progress=not args.no_progress,
-        **common,
-    )
-    for path in write_report(args.out, args.scale):
-        print(f"wrote {path}")
-    print("results: " + ", ".join(str(p) for p in paths.values()))
-
-
-def _report(args: argparse.Namespace) -> None:
-    from laeo_algo.experiments.report import write_report
-
-    for path in write_report(args.out, args.scale):
-        print(f"wrote {path}")
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="laeo", description="Offline example-based control (LAEO).")
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -473,46 +441,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--no-progress", action="store_true")
     q.set_defaults(func=_quickstart)
-    from laeo_algo.experiments.specs import EXPERIMENTS, SCALES
-
-    r = sub.add_parser(
-        "reproduce",
-        parents=[common],
-        help="run the paper's experiments (resumable), write JSON, tables and figures",
-    )
-    r.add_argument(
-        "experiments", nargs="+", choices=["all", *EXPERIMENTS], help="experiment names or all"
-    )
-    r.add_argument("--scale", default="cpu", choices=list(SCALES))
-    r.add_argument("--out", default="docs/results", help="results folder (SCALE/NAME.json)")
-    r.add_argument("--jobs", type=positive, default=1, help="training runs at once (processes)")
-    r.add_argument("--force", action="store_true", help="rerun cells that have results")
-    r.add_argument(
-        "--rows",
-        nargs="+",
-        default=None,
-        metavar="ROW",
-        help="only these table rows (e.g. FetchReach FetchPush), to run a long reproduction in "
-        "chunks; the results files keep every row",
-    )
-    r.add_argument(
-        "--plan",
-        action="store_true",
-        help="print the runs, builds and expected wall time; run nothing",
-    )
-    r.add_argument("--data-dir", default=None, help="dataset root (default $LAEO_DATA_DIR)")
-    r.add_argument("--no-progress", action="store_true")
-    r.set_defaults(func=_reproduce)
-    rr = sub.add_parser(
-        "reproduce-report",
-        parents=[common],
-        help="render results JSON into tables and figures (no training)",
-    )
-    rr.add_argument("--scale", default="cpu", choices=list(SCALES))
-    rr.add_argument("--out", default="docs/results")
-    rr.set_defaults(func=_report)
+    from laeo_algo.experiments.cli import add_experiment_parsers
     from laeo_algo.reference_cli import add_reference_parser
 
+    add_experiment_parsers(sub, parents=[common])  # reproduce, reproduce-report, investigate
     add_reference_parser(sub, parents=[common])  # reference scores|bc
     from laeo_algo.online.cli import add_online_parser
 

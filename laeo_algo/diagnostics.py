@@ -16,6 +16,13 @@ split of its dataset:
   episode succeeds (area under the ROC curve; 0.5 is chance), with the data's action and with
   the policy's mode action.
 
+:func:`q_by_episode_outcome` (``laeo investigate --diagnose``) scores, on the validation split,
+the data's actions and the policy's own actions in the states of succeeding and of failing
+episodes with the log-sum-exp-normalised critic ``Q(s, a) = logsumexp_k f(s, a, s*_k) - log N``
+over the N success examples: a critic that tells good data from bad scores the data's actions
+higher in succeeding episodes; a policy that exploits the critic's errors scores its own actions
+far above the data's while failing.
+
 q(s, a) is the actor's objective with the Jensen readout averaged over the examples: the mean
 over up to ``max_examples`` success examples of min over heads of f(s, a, s*). Every draw takes
 the ``numpy.random.Generator`` (or seed) given; the success flags of the split are read here
@@ -205,4 +212,31 @@ def critic_diagnostics(
     return out
 
 
-__all__ = ["EPISODE_PARTS", "critic_diagnostics", "roc_auc"]
+def q_by_episode_outcome(
+    agent: Any, dataset: Any, rng: np.random.Generator, rows: int = 2_000
+) -> dict[str, float]:
+    """Mean log-sum-exp-normalised critic score (module docstring) of the data's and the
+    policy's actions over up to ``rows`` states of the validation split's succeeding and
+    failing episodes (drawn with ``rng``): ``{"Q(data actions, succeeding episodes)": ...}``."""
+    val = dataset.val
+    examples = np.asarray(dataset.success_examples.observations)
+    obs = np.asarray(val.observations)[val.transition_obs_index()]
+    actions = np.asarray(val.actions)
+    succeeded = np.repeat(val.episode_success(), np.asarray(val.lengths))
+    result = {}
+    for group, mask in (("succeeding episodes", succeeded), ("failing episodes", ~succeeded)):
+        idx = np.flatnonzero(mask)
+        idx = rng.choice(idx, size=min(rows, len(idx)), replace=False)
+        for who, act in (("data", actions[idx]), ("policy", agent.act(obs[idx]))):
+            # (rows, N) scores of every (row, example) pair, in chunks of examples.
+            scores = np.stack(
+                [agent.critic(obs[idx], act, np.broadcast_to(e, obs[idx].shape)) for e in examples],
+                axis=1,
+            )
+            top = scores.max(axis=1, keepdims=True)
+            q = top[:, 0] + np.log(np.mean(np.exp(scores - top), axis=1))
+            result[f"Q({who} actions, {group})"] = round(float(q.mean()), 3)
+    return result
+
+
+__all__ = ["EPISODE_PARTS", "critic_diagnostics", "q_by_episode_outcome", "roc_auc"]

@@ -13,8 +13,9 @@ import pytest
 
 from laeo_algo.experiments import EXPERIMENTS, SCALES, render, run_experiments, write_report
 from laeo_algo.experiments import runner as runner_mod
+from laeo_algo.experiments.plan import plan
+from laeo_algo.experiments.records import record_key
 from laeo_algo.experiments.report import cell_stats, experiment_table, readme_block
-from laeo_algo.experiments.runner import plan, record_key
 from laeo_algo.experiments.specs import experiment_cells, is_image_dataset
 
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow

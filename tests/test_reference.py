@@ -20,9 +20,7 @@ def test_every_named_dataset_has_measured_reference_scores(name):
     scores = laeo_data.reference_scores(name)
     stored = recipes.get_recipe(name).reference_scores
     assert stored["episodes"] >= 50
-    assert f"reset seeds from {EVAL_SEED}" in scores.protocol.replace(
-        "seeds 1", "seeds from 1"
-    )
+    assert f"reset seeds from {EVAL_SEED}" in scores.protocol.replace("seeds 1", "seeds from 1")
     assert 0.0 <= scores.random < scores.expert <= 1.0
     assert scores.data == recipes.get_recipe(name).frozen_success_rate
     assert laeo_data.normalized_score(name, scores.random) == pytest.approx(0.0)

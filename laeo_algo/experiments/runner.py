@@ -1,23 +1,34 @@
-"""Run experiments cell by cell, resumably, and write one JSON file per experiment.
+"""Run experiments cell by cell, resumably, and write one JSON file per experiment; run one
+cell with changed settings for a study (:func:`run_cell`).
 
-Results live in ``OUT/SCALE/EXPERIMENT.json``. Every finished training run (and its
-evaluations) is written at once (atomically), so an interrupted run resumes where it stopped;
-records already on disk are reused, also across experiments that share a training run.
+Results live in ``OUT/SCALE/EXPERIMENT.json`` (:mod:`laeo_algo.experiments.records`; ``OUT``
+defaults to ``$LAEO_RESULTS_DIR`` or ``~/.laeo/results``, outside the checkout). Every finished
+training run (and its evaluations) is written at once (atomically), so an interrupted run
+resumes where it stopped; records already on disk are reused, also across experiments that
+share a training run. :mod:`laeo_algo.experiments.plan` says what a run would do.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import os
 import platform
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from laeo_algo.checkpoint import write_atomic
-from laeo_algo.experiments.report import read_payloads
+from laeo_algo.experiments.records import (
+    load_records,
+    missing,
+    payload,
+    record_key,
+    results_path,
+    select_groups,
+    write_json,
+)
 from laeo_algo.experiments.specs import (
     EXPERIMENTS,
     SCALES,
@@ -25,17 +36,13 @@ from laeo_algo.experiments.specs import (
     EvalTarget,
     Scale,
     policy_kind,
+    settings_label,
 )
-from laeo_algo.parallel import effective_jobs, imap_parallel
+from laeo_algo.parallel import imap_parallel
 from laeo_data.format import content_hash
 
-FORMAT_VERSION = 1
-
-
-def record_key(fit_key: str, target: EvalTarget, scale: Scale) -> str:
-    """Identifies one evaluation of one training run."""
-    episodes = scale.episodes_for(target.policy)
-    return f"{fit_key}|{target.label}|{target.policy}|e{episodes}@{scale.eval_seed}|m{scale.max_eval_steps}"
+#: What a study runs after training: ``f(agent, dataset)`` -> fields added to the record.
+AfterFit = Callable[[Any, Any], Mapping[str, Any]]
 
 
 class RandomPolicy:
@@ -90,9 +97,16 @@ POLICY_BUILDERS = {"agent": _agent_policy, "cem": _cem_policy, "random": _random
 
 
 def run_fit(
-    cell: Cell, targets: tuple[EvalTarget, ...], scale_name: str, data_root: str | None
+    cell: Cell,
+    targets: tuple[EvalTarget, ...],
+    scale_name: str | Scale,
+    data_root: str | None,
+    after_fit: AfterFit | None = None,
 ) -> list[dict[str, Any]]:
-    """Train ``cell`` once and evaluate it on every target; one record per target."""
+    """Train ``cell`` once and evaluate it on every target; one record per target.
+
+    ``scale_name``: a key of ``SCALES`` or a :class:`Scale`. ``after_fit(agent, dataset)``:
+    fields added to every record (a study's diagnosis of the trained agent)."""
     import jax
 
     import laeo_data
@@ -100,16 +114,16 @@ def run_fit(
     from laeo_algo.evaluate import evaluate, make_env
     from laeo_algo.registry import config_to_dict, get_config
 
-    scale = SCALES[scale_name]
+    scale = SCALES[scale_name] if isinstance(scale_name, str) else scale_name
     dataset = laeo_data.load(_dataset_path(scale.dataset_ref(cell.dataset), data_root), quiet=True)
-    # The cell's example count (None: the whole pool) overrides the preset's default.
+    # The cell's example count (None: the whole pool) overrides the preset's default; the
+    # cell's overrides (variant, settings) override the scale's compute dtype.
     dtype = {"compute_dtype": scale.compute_dtype} if scale.compute_dtype else {}
     cfg = get_config(
         scale.preset,
         method=cell.method,
         num_success_examples=cell.num_success_examples,
-        **dtype,
-        **cell.overrides,
+        **{**dtype, **cell.overrides},
     )
     steps = cell.steps(scale)
     # The learning curve: the trained policy on the dataset's own env at evenly spaced steps,
@@ -143,6 +157,7 @@ def run_fit(
     )
     train_seconds = time.perf_counter() - started  # includes the curve's evaluations
     curve = learning_curve(agent.log) if every else None
+    extra = dict(after_fit(agent, dataset)) if after_fit is not None else {}
     fit_key = cell.fit_key(scale)
     records = []
     for target in targets:
@@ -198,9 +213,76 @@ def run_fit(
                 "config": config_to_dict(cfg),
                 "device": jax.devices()[0].platform,
                 **({"curve": curve} if on_curve else {}),
+                **extra,
             }
         )
     return records
+
+
+def run_cell(
+    dataset: str,
+    method: str = "laeo",
+    *,
+    seed: int = 0,
+    scale: str | Scale = "cpu",
+    steps: int | None = None,
+    points: int | None = None,
+    episodes: int | None = None,
+    settings: Mapping[str, Any] | None = None,
+    variant: str = "",
+    num_success_examples: int | None = None,
+    curve_diagnostics: bool = False,
+    after_fit: AfterFit | None = None,
+    data_root: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Run one cell as ``laeo reproduce --scale SCALE`` does, with changes; returns its record.
+
+    Trains ``method`` (or its named ``variant``) on the recipe ``dataset`` (the scale's pinned
+    version unless the name pins one, ``name-vN``; built on first use in ``data_root``) with
+    the scale's preset and compute dtype, config fields changed by ``settings``, for ``steps``
+    gradient steps (default: the scale's), evaluated on the dataset's env at ``points`` evenly
+    spaced steps (default: the scale's curve points; 1: the end only) and at the end, on
+    ``episodes`` episodes each (default: the scale's protocol). ``curve_diagnostics``: the
+    critic diagnostics at every curve point (LAEO); ``after_fit(agent, dataset)``: fields added
+    to the record.
+
+    The record is the runner's (the same fields as the records in ``OUT/SCALE/*.json``) plus
+    ``settings`` (:func:`~laeo_algo.experiments.specs.settings_label`) and ``seconds``
+    (training and evaluation); keep it in a :class:`~laeo_algo.experiments.records.RecordStore`
+    keyed by the dataset's content sha256 and the settings to resume a study.
+    """
+    sc = SCALES[scale] if isinstance(scale, str) else scale
+    changes: dict[str, Any] = {}
+    if steps is not None:
+        changes |= {"state_steps": steps, "image_steps": steps}
+    if points is not None:
+        changes["curve_points"] = points
+    if episodes is not None:
+        changes["eval_episodes"] = episodes
+    for name, value in changes.items():
+        if value < 1:
+            raise ValueError(f"run_cell: {name} must be at least 1, got {value}")
+    sc = dataclasses.replace(sc, **changes)
+    fields = dict(settings or {})
+    cell = Cell(
+        experiment="cell",
+        group=dataset,
+        dataset=dataset,
+        method=method,
+        seed=seed,
+        num_success_examples=num_success_examples,
+        variant=variant,
+        diagnose=curve_diagnostics,
+        settings=tuple(sorted(fields.items())),
+    )
+    root = None if data_root is None else str(data_root)
+    started = time.perf_counter()
+    (record,) = run_fit(cell, (EvalTarget("default"),), sc, root, after_fit)
+    return {
+        **record,
+        "settings": settings_label(fields),
+        "seconds": round(time.perf_counter() - started, 1),
+    }
 
 
 def learning_curve(log: Any) -> list[dict[str, Any]]:
@@ -245,88 +327,10 @@ def _environment() -> dict[str, Any]:
     }
 
 
-def _write_json(path: Path, payload: dict[str, Any]) -> None:
-    write_atomic(path, (json.dumps(payload, indent=1) + "\n").encode())
-
-
-def results_path(out: str | os.PathLike[str], scale: str, experiment: str) -> Path:
-    return Path(out) / scale / f"{experiment}.json"
-
-
-def _load_records(out: Path, scale: str) -> dict[str, dict[str, Any]]:
-    known: dict[str, dict[str, Any]] = {}
-    for payload in read_payloads(out, scale).values():
-        for rec in payload.get("records", []):
-            known.setdefault(rec["key"], rec)
-    return known
-
-
-def _missing(
-    cell: Cell, scale: Scale, known: dict[str, dict[str, Any]], sha: str | None
-) -> list[EvalTarget]:
-    """The evaluations of ``cell`` with no record measured on the dataset build in place
-    (content sha256 ``sha``; ``None``: not built, so no record counts). A record from another
-    build of the dataset is recomputed, not reused."""
-    fk = cell.fit_key(scale)
-    return [
-        t
-        for t in cell.evals
-        if sha is None
-        or (rec := known.get(record_key(fk, t, scale))) is None
-        or rec.get("dataset_sha256") != sha
-    ]
-
-
-def _payload(name: str, scale: Scale, cells: list[Cell], known: dict[str, Any]) -> dict[str, Any]:
-    exp = EXPERIMENTS[name]
-    records: list[dict[str, Any]] = []
-    rows: list[str] = []  # table rows in the experiment's order
-    row_seeds: dict[str, set[int]] = {}  # the seeds planned for each row
-    for cell in cells:
-        for target in cell.evals:
-            row = cell.group if target.label == "default" else target.label
-            if row not in rows:
-                rows.append(row)
-            row_seeds.setdefault(row, set()).add(cell.seed)
-            rec = known.get(record_key(cell.fit_key(scale), target, scale))
-            if rec is not None:
-                records.append({**rec, "experiment": name, "group": cell.group, "row": row})
-    return {
-        "format_version": FORMAT_VERSION,
-        "experiment": name,
-        "number": exp.number,
-        "title": exp.title,
-        "claim": exp.claim,
-        "claim_label": exp.claim_label,
-        "methods": list(exp.methods),
-        "rows": rows,
-        "row_seeds": {row: len(seeds) for row, seeds in row_seeds.items()},
-        "plot": exp.plot,
-        "x_label": exp.x_label,
-        "x_values": exp.x_values(scale),
-        "scale": scale.to_dict(),
-        "planned_records": sum(len(c.evals) for c in cells),
-        "records": records,
-    }
-
-
-def _select_groups(cells_of: dict[str, list[Cell] | None], groups: list[str] | None) -> list[Cell]:
-    """The cells of the rows named in ``groups`` (all cells if None); an unknown row is a
-    ``KeyError`` naming the rows there are."""
-    cells = [c for cs in cells_of.values() for c in cs or []]
-    if groups is None:
-        return cells
-    known = list(dict.fromkeys(c.group for c in cells))
-    unknown = [g for g in groups if g not in known]
-    if unknown:
-        raise KeyError(f"unknown row(s) {unknown} of these experiments; known: {known}")
-    return [c for c in cells if c.group in groups]
-
-
 def run_experiments(
     names: list[str] | None = None,
     scale: str = "cpu",
-    out: str | os.PathLike[str] = "docs/results",
+    out: str | os.PathLike[str] | None = None,
     *,
     jobs: int = 1,
     force: bool = False,
@@ -336,7 +340,9 @@ def run_experiments(
 ) -> dict[str, Path]:
     """Run (or resume) experiments at a scale; returns the JSON path of each experiment.
 
-    ``jobs`` > 1 trains that many cells at once in worker processes, at most one per core, each
+    ``out``: the results folder (default ``$LAEO_RESULTS_DIR`` or ``~/.laeo/results``; the
+    project's own tables are ``docs/results`` of the checkout, ``laeo reproduce
+    --project-results``). ``jobs`` > 1 trains that many cells at once in worker processes, at most one per core, each
     pinned to its core with one XLA thread (:func:`laeo_algo.parallel.run_parallel`).
     ``force`` reruns cells that already have results. ``data_root`` is where datasets are
     built/found (default ``$LAEO_DATA_DIR``). ``groups`` runs only those rows (table row
@@ -346,17 +352,19 @@ def run_experiments(
     if scale not in SCALES:
         raise KeyError(f"unknown scale {scale!r}; known: {list(SCALES)}")
     names = list(EXPERIMENTS) if not names else list(names)
+    from laeo_data.paths import results_dir
+
     sc = SCALES[scale]
-    out = Path(out)
+    out = Path(out) if out is not None else results_dir()
     root = None if data_root is None else str(data_root)
     cells_of = {n: EXPERIMENTS[n].cells(sc) if n in EXPERIMENTS else None for n in names}
     unknown = [n for n, c in cells_of.items() if c is None]
     if unknown:
         raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
-    todo = _select_groups(cells_of, groups)
+    todo = select_groups(cells_of, groups)
     # Records on disk stay in the files until a rerun replaces them, also with ``force``, so an
     # interrupted forced rerun loses nothing.
-    known = _load_records(out, scale)
+    known = load_records(out, scale)
     # Build every dataset the runs use up front (so workers never build one twice), and reuse a
     # record only if it was measured on this very build of its dataset.
     datasets = sorted(
@@ -371,20 +379,20 @@ def run_experiments(
     # One unit per distinct training run: its first cell and the union of evaluations needed.
     units: dict[str, tuple[Cell, list[EvalTarget]]] = {}
     for cell in todo:
-        missing = list(cell.evals) if force else _missing(cell, sc, known, built[cell.dataset])
-        if not missing:
+        left = list(cell.evals) if force else missing(cell, sc, known, built[cell.dataset])
+        if not left:
             continue
         targets = units.setdefault(cell.fit_key(sc), (cell, []))[1]
-        targets.extend(t for t in missing if t not in targets)
+        targets.extend(t for t in left if t not in targets)
     env_info = _environment()
 
     def save() -> dict[str, Path]:
         paths = {}
         for n, cells in cells_of.items():
-            payload = _payload(n, sc, cells or [], known)
-            payload["environment"] = env_info
+            data = payload(n, sc, cells or [], known)
+            data["environment"] = env_info
             paths[n] = results_path(out, scale, n)
-            _write_json(paths[n], payload)
+            write_json(paths[n], data)
         return paths
 
     paths = save()
@@ -414,146 +422,11 @@ def run_experiments(
     return paths if not units else save()
 
 
-#: Rates measured on this project's 2-core CPU machine, which ``--plan`` turns into expected
-#: wall times (a GPU machine runs faster; the plan says so): training steps/s of one run in
-#: this process on both cores by (preset, images, compute dtype) (``benchmarks/bench_train.py``,
-#: idle machine); seconds per evaluation episode by (planner, images) (the cpu-scale records);
-#: dataset build episodes/s with 2 workers by images (``benchmarks/bench_build.py``).
-PLAN_TRAIN_STEPS_PER_S = {
-    ("small", False, "float32"): 118.0,
-    ("small", False, "bfloat16"): 152.0,
-    ("small", True, "float32"): 15.2,
-    ("small", True, "bfloat16"): 16.9,
-    ("paper", False, "float32"): 2.9,
-    ("paper", False, "bfloat16"): 6.4,
-    ("paper", True, "float32"): 1.2,
-    ("paper", True, "bfloat16"): 1.6,
-}
-#: Steps/s of one ``--jobs 2`` worker (pinned to a core, one XLA thread) while the other core
-#: runs another, curve evaluations included: small state bf16 from the cpu-scale records
-#: (FetchReach, 20,000 steps in 213 s; ``bench_train.py --pinned`` gives 119 on synthetic data
-#: without evaluations), the rest from ``--pinned`` (image: 9.0) and ``--jobs-only`` (f32 with
-#: start-up: 76) on an idle machine. A (preset, images, dtype) not measured falls back to the
-#: rate above, one run at a time.
-PLAN_WORKER_STEPS_PER_S = {
-    ("small", False, "float32"): 76.0,
-    ("small", False, "bfloat16"): 94.0,
-    ("small", True, "bfloat16"): 9.0,
-}
-#: A method's training time relative to LAEO's at the same steps (the cpu-scale records of
-#: FetchReach and FetchPush, 20,000 steps, curve evaluations included; other methods: 1).
-PLAN_METHOD_COST = {"laeo": 1.0, "oril": 0.73, "purl": 0.78, "bc": 0.17}
-PLAN_EVAL_S_PER_EPISODE = {(False, False): 0.34, (False, True): 0.81, (True, False): 2.0}
-PLAN_BUILD_EPISODES_PER_S = {False: 24.0, True: 7.3}
-
-
-def plan(
-    names: list[str] | None = None,
-    scale: str = "cpu",
-    out: str | os.PathLike[str] = "docs/results",
-    *,
-    data_root: str | os.PathLike[str] | None = None,
-    groups: list[str] | None = None,
-    jobs: int = 1,
-) -> str:
-    """What :func:`run_experiments` would do, without running or building anything: per
-    experiment its training runs still to do (shared runs counted once, where first listed),
-    the datasets to build, and the expected wall time from :data:`PLAN_TRAIN_STEPS_PER_S` and
-    the other measured rates (with ``jobs`` 2 or more, runs side by side at
-    :data:`PLAN_WORKER_STEPS_PER_S`). ``groups``: only those rows, as in
-    :func:`run_experiments`."""
-    from laeo_data import recipes
-    from laeo_data.paths import data_dir as default_root
-
-    if scale not in SCALES:
-        raise KeyError(f"unknown scale {scale!r}; known: {list(SCALES)}")
-    names = list(EXPERIMENTS) if not names else list(names)
-    unknown = [n for n in names if n not in EXPERIMENTS]
-    if unknown:
-        raise KeyError(f"unknown experiment(s) {unknown}; known: {list(EXPERIMENTS)}")
-    sc = SCALES[scale]
-    cells_of = {n: EXPERIMENTS[n].cells(sc) for n in names}
-    todo = set(_select_groups(cells_of, groups))
-    workers = effective_jobs(jobs, 2)
-    root = Path(data_root) if data_root is not None else default_root()
-    known = _load_records(Path(out), scale)
-    seen_fits: set[str] = set()
-    seen_builds: set[str] = set()
-    lines = [f"plan for scale {scale!r} ({sc.description}); results in {out}"]
-    recipe_of: dict[str, Any] = {}
-    sha_of: dict[str, str | None] = {}  # content sha256 of the build in place, None: not built
-
-    def facts(ds: str) -> tuple[Any, str | None]:
-        if ds not in recipe_of:
-            recipe_of[ds] = recipes.get_recipe(sc.dataset_ref(ds))
-            path = root / recipe_of[ds].file_name
-            sha_of[ds] = content_hash(path) if path.exists() else None
-        return recipe_of[ds], sha_of[ds]
-
-    total_s = 0.0
-    for name in names:
-        runs, evals, seconds = 0, 0, 0.0
-        builds: list[str] = []
-        for cell in cells_of[name]:
-            if cell not in todo:
-                continue
-            recipe, sha = facts(cell.dataset)
-            image = recipe.kind == "render"
-            missing = _missing(cell, sc, known, sha)
-            for ds in {cell.dataset} | {t.example_dataset for t in missing if t.example_dataset}:
-                ds_recipe, ds_sha = facts(ds)
-                if ds not in seen_builds and ds_sha is None:
-                    seen_builds.add(ds)
-                    episodes = ds_recipe.total_episodes
-                    t = episodes / PLAN_BUILD_EPISODES_PER_S[ds_recipe.kind == "render"]
-                    builds.append(f"{ds} ({episodes:,} episodes, ~{_minutes(t)})")
-                    seconds += t
-            if not missing:
-                continue
-            fk = cell.fit_key(sc)
-            # Workers run side by side; a rate measured only on both cores runs one at a time.
-            key = (sc.preset, image, sc.compute_dtype or "float32")
-            side_by_side = workers if workers > 1 and key in PLAN_WORKER_STEPS_PER_S else 1
-            if fk not in seen_fits:
-                seen_fits.add(fk)
-                runs += 1
-                rate = (PLAN_WORKER_STEPS_PER_S if side_by_side > 1 else PLAN_TRAIN_STEPS_PER_S)[
-                    key
-                ]
-                cost = PLAN_METHOD_COST.get(cell.label, PLAN_METHOD_COST.get(cell.method, 1.0))
-                seconds += cost * cell.steps(sc) / rate / side_by_side
-                if sc.curve_points > 1:  # the curve's evaluations along the run
-                    per = PLAN_EVAL_S_PER_EPISODE[(False, image)]
-                    seconds += sc.curve_points * sc.eval_episodes * per / side_by_side
-            for t in missing:
-                kind = policy_kind(t.policy)
-                per = PLAN_EVAL_S_PER_EPISODE.get((kind.plans, image), 2.0)
-                seconds += sc.episodes_for(t.policy) * per / side_by_side
-                evals += 1
-        total_s += seconds
-        steps = sorted({c.steps(sc) for c in cells_of[name]})
-        seeds = sorted({c.seed for c in cells_of[name]})
-        lines.append(
-            f"  {name}: {runs} training runs to do ({', '.join(f'{s:,}' for s in steps)} steps; "
-            f"seeds {seeds}), {evals} evaluations, about {_minutes(seconds)}"
-        )
-        lines.extend(f"    build {b}" for b in builds)
-    lines.append(
-        f"total: about {_minutes(total_s)} on a 2-core CPU at the measured rates, "
-        f"{workers} run(s) at a time (--jobs {jobs}; a GPU machine is faster)"
-    )
-    return "\n".join(lines)
-
-
-def _minutes(seconds: float) -> str:
-    """A duration for the plan: seconds, minutes, hours or days, whichever reads best."""
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 90 * 60:
-        return f"{seconds / 60:.0f} min"
-    if seconds < 48 * 3600:
-        return f"{seconds / 3600:.1f} h"
-    return f"{seconds / 86400:,.0f} days"
-
-
-__all__ = ["RandomPolicy", "plan", "results_path", "run_experiments", "run_fit"]
+__all__ = [
+    "POLICY_BUILDERS",
+    "RandomPolicy",
+    "learning_curve",
+    "run_cell",
+    "run_experiments",
+    "run_fit",
+]

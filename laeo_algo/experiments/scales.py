@@ -69,10 +69,12 @@ class Scale:
 
     def dataset_ref(self, name: str) -> str:
         """``name`` pinned to the newest version <= :attr:`data_version` (``name-vN``), or
-        ``name`` itself when its latest version is within the pin (or there is no pin)."""
+        ``name`` itself when its latest version is within the pin (or there is no pin); a name
+        that pins its own version (``name-vN``) stays as it is."""
+        from laeo_data.paths import parse_name
         from laeo_data.recipes import versions
 
-        if self.data_version is None:
+        if self.data_version is None or parse_name(name)[1] is not None:
             return name
         found = versions(name)
         usable = [v for v in found if v <= self.data_version]

@@ -47,6 +47,7 @@ __all__ = [
     "experiment_cells",
     "is_image_dataset",
     "policy_kind",
+    "settings_label",
 ]
 
 
@@ -97,6 +98,9 @@ class Cell:
     variant: str = ""
     # Record the critic diagnostics (laeo_algo.diagnostics) at every point of the curve.
     diagnose: bool = False
+    # Config fields a study changes beyond the variant's, as sorted (field, value) pairs
+    # (laeo_algo.experiments.runner.run_cell); the paper's experiments set none.
+    settings: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if self.variant and VARIANTS.get(self.variant, ("",))[0] != self.method:
@@ -109,13 +113,14 @@ class Cell:
 
     @property
     def overrides(self) -> dict[str, Any]:
-        """Config fields that the variant changes (none without a variant)."""
-        return dict(VARIANTS[self.variant][1]) if self.variant else {}
+        """Config fields that the variant and the settings change (none without either)."""
+        return {**(VARIANTS[self.variant][1] if self.variant else {}), **dict(self.settings)}
 
     def fit_key(self, scale: Scale) -> str:
         """Identifies the training run: cells with the same key are trained once."""
         n = "all" if self.num_success_examples is None else self.num_success_examples
         key = f"{self.dataset}|{self.label}|{scale.preset}|{self.steps(scale)}|s{self.seed}|n{n}"
+        key += f"|{settings_label(dict(self.settings))}" if self.settings else ""
         return key + ("|diag" if self.diagnose else "")
 
     def steps(self, scale: Scale) -> int:
@@ -124,6 +129,12 @@ class Cell:
         if planned and scale.cem_critic_steps is not None:
             return scale.cem_critic_steps
         return scale.steps_for(self.dataset)
+
+
+def settings_label(settings: dict[str, Any]) -> str:
+    """How a study names config overrides: ``"f=v, g=w"`` (values as Python literals, fields
+    sorted), or ``"as the scale"`` for none."""
+    return ", ".join(f"{k}={v!r}" for k, v in sorted(settings.items())) or "as the scale"
 
 
 @dataclass(frozen=True)
