@@ -6,7 +6,7 @@ run the quickstart's budget (``small`` preset, 5,000 gradient steps) for trainin
 one process per core, and are evaluated with the standard protocol (50 episodes per run, reset
 seeds from 10,000, pre-solved resets skipped).
 
-Measured (benchmarks/compare_normalization.py, 5 seeds, standardised inputs): LAEO 40 / 58 /
+Measured (benchmarks/results/normalization_runs.jsonl, 5 seeds, standardised inputs): LAEO 40 / 58 /
 68 / 46 / 68% (56.0 ± 5.6%), BC 26 / 24 / 20 / 20 / 20% (22.0 ± 1.3%); for the seeds used here
 LAEO 49% and BC 25% on average. The asserted margin, 10 points, is well inside that gap.
 """

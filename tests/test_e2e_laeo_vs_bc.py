@@ -9,7 +9,7 @@ example-based critic prefers the actions of the episodes that reach the success 
 Evaluation is the standard protocol: FetchReach starts perturbed by its declared
 ``start_offset`` (so the episodes are different trajectories), reset seeds from 10,000.
 Measured at this budget (5,000 steps each, ``small`` preset, 50 evaluation episodes,
-benchmarks/compare_normalization.py, training seeds 0-4): LAEO 100% for each, BC 0% for
+benchmarks/results/normalization_runs.jsonl, training seeds 0-4): LAEO 100% for each, BC 0% for
 seeds 0-3 and 10% for seed 4 (docs/algorithm.md, "LAEO vs BC at the quickstart budget"). The
 test runs seed 0 on the first 20 of those episodes; the closest approach is measured from the
 plain reset.
