@@ -213,8 +213,9 @@ def _entropy_agent(target):
 
 def test_no_target_entropy_is_the_gcrl_agent():
     agent = _entropy_agent(None)
+    online_only = ("target_entropy", "goal_dims")  # OnlineAgentConfig's own fields
     gcrl = GCRLAgent(GCRLConfig(**{k: v for k, v in agent.config.__dict__.items()
-                                   if k != "target_entropy"}), agent.spec)  # fmt: skip
+                                   if k not in online_only}), agent.spec)  # fmt: skip
     s1, s2 = agent.init(jax.random.PRNGKey(0)), gcrl.init(jax.random.PRNGKey(0))
     assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(s2)
     buf = _filled(8, 8)
