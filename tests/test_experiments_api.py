@@ -189,6 +189,8 @@ def test_investigate_appends_each_run_and_skips_what_is_on_file(tmp_path, monkey
         (["fetch_push_hard", "--method", "bc", "--variant", "laeo_td"], "variant of laeo"),
         (["fetch_psh_hard"], "did you mean 'fetch_push_hard'"),
         (["fetch_push_hard", "--seeds", "0", "0"], "each training seed once"),
+        (["fetch_push_hard", "--steps", "1000", "--points", "3"], "whole jitted calls of 50"),
+        (["fetch_push_hard-v9"], "has no version 9"),
         ([], "needs a dataset (or --summary)"),
     ],
 )
@@ -245,6 +247,8 @@ def test_experiments_write_outside_the_checkout_by_default(tmp_path, monkeypatch
     assert laeo(["reproduce-report", "--scale", "tiny"]) == 1  # nothing in the default folder
     assert f"no experiment results in {tmp_path / 'mine' / 'tiny'}" in capsys.readouterr().err
     assert not (tmp_path / "mine").exists()
+    assert laeo(["reproduce", "benchmark", "--rows", "Fetch Push", "--plan"]) == 2
+    assert "--rows: unknown row(s) ['Fetch Push']" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # builds a small dataset and trains

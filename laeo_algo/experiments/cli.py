@@ -118,6 +118,15 @@ def _reproduce(args: argparse.Namespace) -> None:
 
     out = results_out(args)
     names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
+    if args.rows:  # an unknown row is a usage error, before any build or run
+        from laeo_algo.experiments.records import select_groups
+        from laeo_algo.experiments.specs import SCALES
+        from laeo_data.cli_common import one_line
+
+        try:
+            select_groups({n: EXPERIMENTS[n].cells(SCALES[args.scale]) for n in names}, args.rows)
+        except KeyError as err:
+            raise UsageError(f"--rows: {one_line(err)}") from None
     # What the plan and the run share: which runs, where, how many at once.
     common = {"data_root": args.data_dir, "groups": args.rows, "jobs": args.jobs}
     if args.plan:
@@ -145,8 +154,9 @@ def _report(args: argparse.Namespace) -> None:
         print(f"wrote {path}")
 
 
-def _settings(args: argparse.Namespace) -> dict[str, Any]:
-    """The typed ``--set`` fields; the config they give is checked before any work."""
+def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], int]:
+    """The typed ``--set`` fields and the config's steps per jitted call; the config they give
+    is checked before any work."""
     from laeo_algo.config_cli import ConfigArgumentError, did_you_mean, parse_overrides
     from laeo_algo.experiments.specs import SCALES, VARIANTS
     from laeo_algo.registry import AGENTS, get_config
@@ -166,11 +176,12 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     except ConfigArgumentError as err:
         raise UsageError(str(err)) from None
     scale = SCALES[args.scale]
+    dtype = {"compute_dtype": scale.compute_dtype} if scale.compute_dtype else {}
     try:
-        get_config(scale.preset, method=args.method, **settings)
+        cfg = get_config(scale.preset, method=args.method, **{**dtype, **settings})
     except (KeyError, TypeError, ValueError) as err:
         raise UsageError(f"--set {' '.join(args.set)}: {one_line(err)}") from None
-    return settings
+    return settings, cfg.steps_per_call
 
 
 def _investigate(args: argparse.Namespace) -> None:
@@ -192,10 +203,11 @@ def _run_investigation(args: argparse.Namespace, store: Any) -> None:
     from laeo_algo.experiments.specs import SCALES, settings_label
     from laeo_data import build as builder
     from laeo_data import recipes
+    from laeo_data.cli_common import one_line
     from laeo_data.format import content_hash
     from laeo_data.paths import did_you_mean, parse_name
 
-    settings = _settings(args)
+    settings, steps_per_call = _settings(args)
     if len(set(args.seeds)) != len(args.seeds):
         raise UsageError(f"--seeds {args.seeds}: each training seed once")
     base, _ = parse_name(args.dataset)
@@ -206,7 +218,18 @@ def _run_investigation(args: argparse.Namespace, store: Any) -> None:
             "`laeo-data list` shows them"
         )
     scale = SCALES[args.scale]
-    steps = args.steps or scale.steps_for(args.dataset)
+    try:
+        scale.dataset_ref(args.dataset)
+        steps = args.steps or scale.steps_for(args.dataset)
+    except (KeyError, ValueError) as err:
+        raise UsageError(one_line(err)) from None
+    every = steps // args.points
+    if args.points > 1 and (every * args.points != steps or every % steps_per_call):
+        raise UsageError(
+            f"--steps {steps} --points {args.points}: the points must split the run into whole "
+            f"jitted calls of {steps_per_call} steps (e.g. --points 4 with a multiple of "
+            f"{4 * steps_per_call} steps)"
+        )
     # The build the runs train on: a record measured on another build is not reused.
     path = builder.build(scale.dataset_ref(args.dataset), root=args.data_dir)
     sha = content_hash(path)
