@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -62,3 +64,47 @@ def test_goal_mask_and_its_errors():
     for bad in ((), (1, 1), (-1,), (True,)):
         with pytest.raises(ValueError, match="goal_dims"):
             OnlineAgentConfig(goal_dims=bad)
+
+
+# ----------------------------------------------------------------------------- the trainer
+def _tiny(goal_dims, **top):
+    from test_online import tiny_config
+
+    cfg = tiny_config(env_steps=400)
+    return cfg.replace(agent={"goal_dims": goal_dims}, **top)
+
+
+@pytest.mark.slow
+def test_a_goal_dims_run_saves_actors_acting_on_the_masked_goal(tmp_path):
+    from laeo_algo.online.trainer import train_online
+    from laeo_data.policy_npz import NpzPolicy
+
+    result = train_online(
+        "LAEO/FetchPush-v0", seed=0, out=tmp_path, config=_tiny((3, 4, 5)), progress=False
+    )
+    assert result.grad_steps > 0
+    last = NpzPolicy.load(sorted((tmp_path / "actors").glob("*.npz"))[-1])
+    curve = json.loads((tmp_path / "curve.json").read_text())
+    full_goal = np.asarray(curve["goal"], np.float32)
+    keep = np.zeros(25, bool)
+    keep[3:6] = True
+    np.testing.assert_array_equal(last.goal[keep], full_goal[keep])  # the block's goal position
+    # the other dimensions sit at the standardisation mean: standardised, they are 0
+    np.testing.assert_allclose(((last.goal - last.obs_mean) / last.obs_std)[~keep], 0, atol=1e-6)
+    # the trainer's own check of the same rule: the run's checkpointed config has the dims
+    assert curve["config"]["agent"]["goal_dims"] == [3, 4, 5]
+
+
+def test_goal_dims_out_of_range_or_with_per_reset_goals_are_refused(tmp_path):
+    from laeo_algo.errors import RunError
+    from laeo_algo.online.trainer import train_online
+
+    with pytest.raises(RunError, match=r"goal_dims \[30\] out of range for a 25-dimensional"):
+        train_online("LAEO/FetchPush-v0", seed=0, out=tmp_path / "a", config=_tiny((3, 30)))
+    with pytest.raises(RunError, match="goal_dims with goal=per_reset is not supported"):
+        train_online(
+            "LAEO/SawyerDrawerRandomX-v0",
+            seed=0,
+            out=tmp_path / "b",
+            config=_tiny((0, 1), goal="per_reset"),
+        )

@@ -50,7 +50,7 @@ from laeo_algo.evaluate import (
     make_env,
 )
 from laeo_algo.normalization import ObsNormalizer
-from laeo_algo.online.agent import OnlineGCRLAgent
+from laeo_algo.online.agent import OnlineGCRLAgent, goal_mask
 from laeo_algo.online.buffer import EpisodeBuffer
 from laeo_algo.online.config import OnlineConfig, get_online_config
 from laeo_algo.train import NonFiniteLossError
@@ -228,6 +228,15 @@ class _Run:
         self.goal = goal_state(self.eval_env, cfg.goal_seed)
         self.goals = ExpertGoals(self.eval_env) if self.per_reset else None
         self.goal_unsolved = 0  # per_reset: training resets whose expert goal is not solved
+        try:  # the dimensions a goal specifies (None: all of them)
+            self.mask = goal_mask(cfg.agent.goal_dims, d)
+        except ValueError as e:
+            raise RunError(f"{task}: {e}") from None
+        if self.mask is not None and self.per_reset:
+            raise RunError(
+                f"{task}: agent.goal_dims with goal=per_reset is not supported yet "
+                "(the npz actor would have to mask each episode's goal); drop one of them"
+            )
         self.spec = DataSpec((d,), a, False, 1)
         self.agent = OnlineGCRLAgent(cfg.agent, self.spec)
         self.buffer = EpisodeBuffer(cfg.capacity(self.horizon), self.horizon, d, a, self.goal[None])
@@ -249,11 +258,21 @@ class _Run:
     def transform(self, x: np.ndarray) -> np.ndarray:
         return np.asarray(x, np.float32) if self.normalizer is None else self.normalizer(x)
 
+    def acting_goal(self) -> np.ndarray:
+        """The goal the actors and the saved npz files act on: the fixed goal, or with
+        ``agent.goal_dims`` the goal dimensions kept and the others at the standardisation
+        mean (0 before the warm-up), so that standardised they are 0, as the agent's masked
+        hindsight futures are."""
+        if self.mask is None:
+            return self.goal
+        fill = self.normalizer.mean if self.normalizer is not None else np.zeros_like(self.goal)
+        return np.where(self.mask > 0, self.goal, fill).astype(np.float32)
+
     def _prepare(self) -> None:
         """(Re)upload the buffer with the current transform; store the goal in the params."""
         self.buffer.set_transform(self.normalizer)
         self.state = self.agent.prepare(self.state, self.buffer.device_data())
-        self.goal_in = jnp.asarray(self.transform(self.goal))
+        self.goal_in = jnp.asarray(self.transform(self.acting_goal()))
 
     def close(self) -> None:
         for env in [*self.envs, self.eval_env]:
@@ -343,7 +362,7 @@ class _Run:
             tuple(np.asarray(b, dt).astype(np.float32) for b in biases),
             mean,
             std,
-            self.goal,
+            self.acting_goal(),
             goal_mode=self.cfg.goal,
         )
         act, env = goal_conditioned(policy, self.eval_env, self.goals)
@@ -369,7 +388,7 @@ class _Run:
             biases,
             obs_mean=mean,
             obs_std=std,
-            goal=self.goal,
+            goal=self.acting_goal(),
             meta=meta,
             dtype=dt,
             goal_mode=self.cfg.goal,
