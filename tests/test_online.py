@@ -546,4 +546,6 @@ def test_every_shipped_actor_matches_the_jax_actor():
         obs = policy.obs_mean + policy.obs_std * rng.normal(size=(64, policy.obs_dim)) * 2
         obs = obs.astype(np.float32)
         want = np.asarray(agent.act(params, jnp.asarray(norm(obs))))
-        np.testing.assert_allclose(policy.act(obs), want, atol=1e-5, rtol=0, err_msg=str(path))
+        # a per-reset actor acts on the goal it is given: here its file's reference goal
+        got = policy.act(obs, goal=policy.goal) if policy.per_reset else policy.act(obs)
+        np.testing.assert_allclose(got, want, atol=1e-5, rtol=0, err_msg=str(path))
