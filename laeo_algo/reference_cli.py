@@ -26,7 +26,13 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from laeo_data.cli_common import UsageError, add_results_options, int_at_least, results_out
+from laeo_data.cli_common import (
+    UsageError,
+    add_results_options,
+    check_dataset_names,
+    int_at_least,
+    results_out,
+)
 
 #: Where ``--project-results`` writes (the committed measurements of the checkout).
 PROJECT_RESULTS = "benchmarks/results"
@@ -67,25 +73,12 @@ def add_reference_parser(subparsers: Any, parents: Sequence[argparse.ArgumentPar
     b.set_defaults(func=_bc)
 
 
-def _check_names(names: Sequence[str]) -> None:
-    from laeo_data import recipes
-    from laeo_data.paths import did_you_mean
-
-    known = recipes.known_names()
-    for name in names:
-        if name not in known:
-            raise UsageError(
-                f"{name!r} is not a named dataset{did_you_mean(name, known)}; "
-                "`laeo-data list` shows them"
-            )
-
-
 def _scores(args: argparse.Namespace) -> None:
     from laeo_algo.measure_reference import SCORES_FILE, measure, merge_rows, scores_table
     from laeo_data import recipes
     from laeo_data.reference_scores import record_scores
 
-    _check_names(args.names)
+    check_dataset_names(args.names)
     out = results_out(args)
     names = args.names or [n for n in recipes.known_names() if not n.endswith(recipes.SMALL_SUFFIX)]
     measured_by = f"laeo reference scores --write ({os.cpu_count()}-core machine, pinned versions)"
@@ -121,7 +114,7 @@ def _bc(args: argparse.Namespace) -> None:
     from laeo_data import recipes
     from laeo_data.paths import did_you_mean
 
-    _check_names(args.names)
+    check_dataset_names(args.names)
     presets = AGENTS["bc"].presets
     if args.preset not in presets:
         raise UsageError(

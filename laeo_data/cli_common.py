@@ -1,6 +1,6 @@
 """What the ``laeo-data`` and ``laeo`` command lines share: exit codes, the usage-error type,
 integer argument parsing, the one-line error report around a subcommand and where results go
-(``--out DIR`` / ``--project-results``)."""
+(``--out DIR`` / ``--project-results``) and the check of dataset-name arguments."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import argparse
 import os
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 EXIT_RUNTIME = 1
@@ -112,3 +112,16 @@ def results_out(args: argparse.Namespace) -> Path:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, not a directory; pass a directory path")
     return out
+
+
+def check_dataset_names(names: Sequence[str]) -> None:
+    """``UsageError`` (with a did-you-mean) for the first name that is not a named dataset."""
+    from laeo_data import paths, recipes
+
+    known = recipes.known_names()
+    for name in names:
+        if name not in known:
+            raise UsageError(
+                f"{name!r} is not a named dataset{paths.did_you_mean(name, known)}; "
+                "`laeo-data list` shows them"
+            )

@@ -31,7 +31,12 @@ from pathlib import Path
 from typing import Any
 
 from laeo_data import paths, recipes
-from laeo_data.cli_common import UsageError, add_results_options, results_out
+from laeo_data.cli_common import (
+    UsageError,
+    add_results_options,
+    check_dataset_names,
+    results_out,
+)
 from laeo_data.fileio import atomic_write, file_lock
 
 #: Where ``--project-results`` writes (the committed measurements of the checkout).
@@ -174,16 +179,6 @@ def fresh_load(name: str) -> tuple[str, dict[str, Any]]:
     }
 
 
-def _check_names(names: Sequence[str]) -> None:
-    known = recipes.known_names()
-    for name in names:
-        if name not in known:
-            raise UsageError(
-                f"{name!r} is not a named dataset{paths.did_you_mean(name, known)}; "
-                "`laeo-data list` shows them"
-            )
-
-
 def _read_json(path: Path, empty: Any) -> Any:
     if not path.exists():
         return empty
@@ -207,7 +202,7 @@ def _cmd_cards(args: argparse.Namespace) -> int:
         print(recipes_table(rows))
         path = atomic_write(out / RECIPE_CARDS_FILE, json.dumps(rows, indent=2) + "\n")
     else:
-        _check_names(args.names)
+        check_dataset_names(args.names)
         names = args.names or [
             n
             for n in recipes.known_names()
@@ -227,7 +222,7 @@ def _cmd_cards(args: argparse.Namespace) -> int:
 
 def _cmd_fresh_load(args: argparse.Namespace) -> int:
     names = list(args.names or FRESH_LOAD_DEFAULT)
-    _check_names(names)
+    check_dataset_names(names)
     root = paths.data_dir()
     built = [n for n in names if (root / recipes.get_recipe(n).file_name).exists()]
     if built:
