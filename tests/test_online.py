@@ -349,6 +349,21 @@ def tiny_config(env_steps: int = 400) -> OnlineConfig:
     )
 
 
+def assert_resumed_run_equals(a, b, full, resumed) -> tuple[dict, dict]:
+    """Run folder ``b`` (stopped and resumed) ended bit for bit as ``a`` (uninterrupted): the
+    same RNG, standardisation, train state and curve (wall times aside); returns both
+    checkpoints' metadata."""
+    (meta_a, state_a), (meta_b, state_b) = (read_checkpoint(r) for r in (a, b))
+    assert meta_a["rng"] == meta_b["rng"] and meta_a["obs_norm"] == meta_b["obs_norm"]
+    for x, y in zip(
+        jax.tree_util.tree_leaves(state_a), jax.tree_util.tree_leaves(state_b), strict=True
+    ):
+        np.testing.assert_array_equal(x, y)
+    strip = [{k: v for k, v in p.items() if k != "wall_s"} for p in full.curve]
+    assert strip == [{k: v for k, v in p.items() if k != "wall_s"} for p in resumed.curve]
+    return meta_a, meta_b
+
+
 @pytest.mark.slow
 def test_tiny_online_run_writes_curve_and_actors_and_resumes_bit_for_bit(tmp_path):
     from laeo_algo.online.trainer import train_online
@@ -373,14 +388,7 @@ def test_tiny_online_run_writes_curve_and_actors_and_resumes_bit_for_bit(tmp_pat
     assert (half.env_steps, half.grad_steps) == (200, 50)
     resumed = train_online(task, seed=0, out=tmp_path / "b", config=tiny_config(), progress=False)
     assert (resumed.env_steps, resumed.grad_steps) == (400, 150)
-    (meta_a, state_a), (meta_b, state_b) = (read_checkpoint(tmp_path / r) for r in "ab")
-    assert meta_a["rng"] == meta_b["rng"] and meta_a["obs_norm"] == meta_b["obs_norm"]
-    for x, y in zip(
-        jax.tree_util.tree_leaves(state_a), jax.tree_util.tree_leaves(state_b), strict=True
-    ):
-        np.testing.assert_array_equal(x, y)
-    strip = [{k: v for k, v in p.items() if k != "wall_s"} for p in full.curve]
-    assert strip == [{k: v for k, v in p.items() if k != "wall_s"} for p in resumed.curve]
+    assert_resumed_run_equals(tmp_path / "a", tmp_path / "b", full, resumed)
     a_npz, b_npz = (NpzPolicy.load(tmp_path / r / "actors/env000000400.npz") for r in "ab")
     for x, y in zip(a_npz.kernels, b_npz.kernels, strict=True):
         np.testing.assert_array_equal(x, y)

@@ -17,7 +17,6 @@ import pytest
 
 import laeo_data
 from laeo_algo.agents.base import DataSpec
-from laeo_algo.checkpoint import read_checkpoint
 from laeo_algo.errors import RunError
 from laeo_algo.normalization import ObsNormalizer
 from laeo_algo.online.config import PRESETS, OnlineConfig
@@ -327,6 +326,8 @@ def tiny_config(env_steps: int = 900, goal: str = "per_reset") -> OnlineConfig:
 
 @pytest.mark.slow
 def test_tiny_per_reset_run_trains_saves_and_resumes_bit_for_bit(tmp_path):
+    from test_online import assert_resumed_run_equals
+
     from laeo_algo.online.ship import ship_run
     from laeo_algo.online.trainer import train_online
 
@@ -346,17 +347,10 @@ def test_tiny_per_reset_run_trains_saves_and_resumes_bit_for_bit(tmp_path):
     assert (half.env_steps, half.grad_steps) == (600, 150)
     resumed = train_online(TASK, seed=0, out=tmp_path / "b", config=tiny_config(), progress=False)
     assert (resumed.env_steps, resumed.grad_steps) == (900, 300)
-    (meta_a, state_a), (meta_b, state_b) = (read_checkpoint(tmp_path / r) for r in "ab")
-    assert meta_a["rng"] == meta_b["rng"] and meta_a["obs_norm"] == meta_b["obs_norm"]
-    for x, y in zip(
-        jax.tree_util.tree_leaves(state_a), jax.tree_util.tree_leaves(state_b), strict=True
-    ):
-        np.testing.assert_array_equal(x, y)
+    meta_a, meta_b = assert_resumed_run_equals(tmp_path / "a", tmp_path / "b", full, resumed)
     assert meta_a["buffer"] == meta_b["buffer"]
     bufs = [(tmp_path / r / meta_a["buffer"]).read_bytes() for r in "ab"]
     assert bufs[0] == bufs[1]  # the same episodes, on the same per-reset goals
-    strip = [{k: v for k, v in p.items() if k != "wall_s"} for p in full.curve]
-    assert strip == [{k: v for k, v in p.items() if k != "wall_s"} for p in resumed.curve]
 
     # shipping evaluates each per-reset actor again on its episodes' own goals
     doc = ship_run(tmp_path / "a", tmp_path / "ship", progress=False, picture=False)
