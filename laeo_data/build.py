@@ -19,10 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from laeo_data import collect, fileio, paths
+from laeo_data import collect, paths, reuse
 from laeo_data import fingerprint as fp
 from laeo_data.dataset import Split, SuccessExamples
-from laeo_data.policy_behaviour import PolicyBehaviour
 from laeo_data.recipes import (
     _RECORDED_AFTER_BUILD,
     Recipe,
@@ -85,7 +84,7 @@ def build(
             return target
         started = time.time()
         runner = _Runner(
-            root / ".shards" / recipe.file_name, workers, progress, backend, ray_address
+            root / ".shards" / recipe.file_name, workers, progress, backend, ray_address, root
         )
         _claim_shard_dir(runner.shard_dir, recipe)
         # One set of worker processes (and envs) for every round of shards of the build.
@@ -120,7 +119,7 @@ def build(
             metadata["fingerprint_check"] = check
         else:  # v1's frozen layout
             metadata["fingerprint"].update(check)
-        actors = actor_digests(recipe.stream)
+        actors = reuse.actor_digests(recipe.stream)
         if actors is not None:
             metadata["behaviour_actors_sha256"] = actors
         if recipe.kind == "render":
@@ -185,6 +184,13 @@ class _Runner:
     progress: bool
     backend: str
     ray_address: str | None
+    #: Where donor files (:mod:`laeo_data.reuse`) are looked for; the target is never one.
+    root: Path | None = None
+
+    def donor(self, recipe: Recipe, *, frames: bool = False) -> reuse.Donor | None:
+        if self.root is None:
+            return None
+        return reuse.find_donor(recipe, self.root, frames=frames, exclude=self.shard_dir.name)
 
     def run(self, jobs, subdir: str, desc: str, unit: str = "episode"):
         return collect.run_shards(
@@ -204,18 +210,33 @@ def _episode_success_rate(*splits: Split) -> float:
     return float(flags.mean()) if len(flags) else 0.0
 
 
-def _collect_jobs(recipe: Recipe, episodes: int, seed: int) -> list[collect.ShardJob]:
+def _collect_jobs(
+    recipe: Recipe, episodes: int, seed: int, start: int = 0
+) -> list[collect.ShardJob]:
+    """Shards of the stream's episodes ``start`` to ``episodes``."""
     noise = policy_model(recipe)
     return [
-        collect.ShardJob("collect", recipe.env_id, recipe.env_kwargs, seed, rng_range, noise)
-        for rng_range in collect.shard_ranges(episodes, recipe.shard_episodes)
+        collect.ShardJob(
+            "collect", recipe.env_id, recipe.env_kwargs, seed, (lo + start, hi + start), noise
+        )
+        for lo, hi in collect.shard_ranges(episodes - start, recipe.shard_episodes)
     ]
 
 
+def _collect_stream(recipe: Recipe, runner: _Runner) -> dict[str, np.ndarray]:
+    """The recipe's episodes in stream order: those a donor file already holds, read back
+    (:mod:`laeo_data.reuse`), and the rest collected."""
+    donor = runner.donor(recipe)
+    have = min(donor.episodes, recipe.episodes) if donor is not None else 0
+    parts = [donor.stream(have)] if donor is not None and have else []
+    if have < recipe.episodes:
+        jobs = _collect_jobs(recipe, recipe.episodes, recipe.seed, start=have)
+        parts += runner.run(jobs, "episodes", f"{recipe.name}: episodes")
+    return collect.concat_shards(parts)
+
+
 def _build_collect(recipe: Recipe, runner: _Runner):
-    jobs = _collect_jobs(recipe, recipe.episodes, recipe.seed)
-    shards = runner.run(jobs, "episodes", f"{recipe.name}: episodes")
-    flat = collect.concat_shards(shards)
+    flat = _collect_stream(recipe, runner)
     names = policy_model(recipe).param_names
     train, val = collect.split_train_val(flat, recipe.val_every, param_names=names)
     spec = recipe.success_examples
@@ -281,9 +302,12 @@ def _build_render(recipe: Recipe, runner: _Runner):
         source, name=recipe.name, episodes=episodes, shard_episodes=recipe.shard_episodes
     )
     train, val, examples, judged, streams = _build_collect(source, runner)
+    donor = runner.donor(recipe, frames=True)
+    stream_index = _stream_index(train.num_episodes + val.num_episodes, source.val_every)
     splits = {}
     for split_name, split in (("train", train), ("val", val)):
-        images = _render(recipe, split, runner, f"render-{split_name}")
+        episodes = stream_index[split_name]
+        images = _render(recipe, split, runner, f"render-{split_name}", donor, episodes)
         splits[split_name] = replace(split, images=images)
     if source.success_examples.source != "dataset":
         raise ValueError(f"{recipe.name}: image recipes need success examples from the dataset")
@@ -292,9 +316,45 @@ def _build_render(recipe: Recipe, runner: _Runner):
     return splits["train"], splits["val"], examples, judged + "; images re-rendered", streams
 
 
-def _render(recipe: Recipe, split: Split, runner: _Runner, subdir: str) -> np.ndarray:
+def _stream_index(episodes: int, val_every: int) -> dict[str, np.ndarray]:
+    """Each split's episodes as indices of the stream (the split of
+    :func:`laeo_data.assemble.split_train_val`)."""
+    every = np.arange(episodes)
+    is_val = (every % val_every) == (val_every - 1) if val_every > 0 else np.zeros(episodes, bool)
+    return {"train": every[~is_val], "val": every[is_val]}
+
+
+def _render(
+    recipe: Recipe,
+    split: Split,
+    runner: _Runner,
+    subdir: str,
+    donor: reuse.Donor | None = None,
+    stream_episodes: np.ndarray | None = None,
+) -> np.ndarray:
+    """The split's frames: those of episodes a donor file holds (the split's first episodes,
+    as both are in stream order), read back; the rest rendered."""
+    parts = []
+    first_row = 0
+    if donor is not None and stream_episodes is not None:
+        shared = int(np.searchsorted(stream_episodes, donor.episodes))
+        if shared:
+            parts.append(donor.frames(stream_episodes[:shared]))
+            done = shared == split.num_episodes
+            first_row = len(split.observations) if done else int(split.obs_starts[shared])
+    if first_row < len(split.observations):
+        parts.append(_render_rows(recipe, split, runner, subdir, first_row))
+    return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+
+def _render_rows(
+    recipe: Recipe, split: Split, runner: _Runner, subdir: str, first_row: int
+) -> np.ndarray:
     frames_per_shard = recipe.shard_episodes * FRAMES_PER_EPISODE
-    ranges = collect.shard_ranges(len(split.observations), frames_per_shard)
+    ranges = [
+        (lo + first_row, hi + first_row)
+        for lo, hi in collect.shard_ranges(len(split.observations) - first_row, frames_per_shard)
+    ]
     jobs = [
         collect.ShardJob(
             "render",
@@ -327,21 +387,8 @@ def _shard_fingerprint(recipe: Recipe) -> dict[str, Any]:
     return {
         "recipe": fields(recipe),
         "source": source,
-        "actors": actor_digests(recipe.stream),
+        "actors": reuse.actor_digests(recipe.stream),
         "laeo_data": __version__,
-    }
-
-
-def actor_digests(recipe: Recipe) -> dict[str, str] | None:
-    """sha256 of every saved actor a ``policy`` behaviour rolls out (file name -> digest), so
-    an actor file replaced under the same name never resumes from old shards and is visible
-    in the dataset's metadata; None for the other policy models."""
-    model = policy_model(recipe)
-    if not isinstance(model, PolicyBehaviour):
-        return None
-    return {
-        Path(c.path).name if c.env_steps >= 0 else c.path: fileio.sha256_file(c.path)
-        for c in model.checkpoints
     }
 
 
