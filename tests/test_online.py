@@ -419,6 +419,11 @@ def test_tiny_online_run_writes_curve_and_actors_and_resumes_bit_for_bit(tmp_pat
     part = ship_run(tmp_path / "a", tmp_path / "part", progress=False, picture=False, until=200)
     assert [p["env_steps"] for p in part["points"]] == [0, 200]
     assert part["run_env_steps"] == 400 and len(part["trainer_points"]) == 3
+    late = ship_run(tmp_path / "a", tmp_path / "late", progress=False, picture=False, since=200)
+    assert [p["env_steps"] for p in late["points"]] == [200, 400]
+    assert late["env_steps"] == 400 and len(late["trainer_points"]) == 3
+    with pytest.raises(ValueError, match="no evaluation point from 300 up to 350 env steps"):
+        ship_run(tmp_path / "a", tmp_path / "none", progress=False, since=300, until=350)
     with pytest.raises(ValueError, match="not an online run folder"):
         ship_run(tmp_path / "nothing", tmp_path / "x", progress=False)
 

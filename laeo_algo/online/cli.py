@@ -76,6 +76,13 @@ def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         metavar="ENV_STEPS",
         help="ship only the actors up to this many env steps (default: all)",
     )
+    ship.add_argument(
+        "--since",
+        type=int_at_least(0),
+        default=None,
+        metavar="ENV_STEPS",
+        help="ship only the actors from this many env steps on (default: all)",
+    )
     ship.add_argument("--no-progress", action="store_true", help="no progress bar")
     ship.set_defaults(func=run_ship)
 
@@ -88,7 +95,12 @@ def run_ship(args: argparse.Namespace) -> None:
     from laeo_algo.online.ship import ship_run
 
     doc = ship_run(
-        run, args.dest, dtype=args.dtype, progress=not args.no_progress, until=args.until
+        run,
+        args.dest,
+        dtype=args.dtype,
+        progress=not args.no_progress,
+        until=args.until,
+        since=args.since,
     )
     rates = ", ".join(f"{p['success_rate']:.0%}" for p in doc["points"])
     size = sum(f.stat().st_size for f in Path(args.dest).rglob("*") if f.is_file())

@@ -38,11 +38,13 @@ def ship_run(
     progress: bool = True,
     picture: bool = True,
     until: int | None = None,
+    since: int | None = None,
 ) -> dict[str, Any]:
     """Copy a finished (or partial) online run's actors and curve to ``dest`` (see the module
     docstring); returns the shipped ``curve.json`` document. ``picture`` also draws the curve
     to ``curve.png`` (needs matplotlib). ``until`` ships only the actors up to that many env
-    steps (the run's later points stay in ``trainer_points``). ``dest`` is replaced atomically
+    steps and ``since`` only those from that many env steps on (the run's other points stay in
+    ``trainer_points``). ``dest`` is replaced atomically
     (written beside it, then renamed)."""
     import gymnasium as gym
 
@@ -59,9 +61,15 @@ def ship_run(
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / ACTORS_DIR).mkdir(parents=True)
     points = []
-    chosen = [p for p in doc["points"] if until is None or p["env_steps"] <= until]
+    chosen = [
+        p
+        for p in doc["points"]
+        if (until is None or p["env_steps"] <= until) and (since is None or p["env_steps"] >= since)
+    ]
     if not chosen:
-        raise ValueError(f"{run_dir}: no evaluation point at or before {until} env steps")
+        window = f"from {since} " if since is not None else ""
+        window += f"up to {until} " if until is not None else ""
+        raise ValueError(f"{run_dir}: no evaluation point {window}env steps")
     for point in tqdm(chosen, desc=f"ship {run_dir.name}", disable=not progress):
         # The reader's float32 copy of float32 or float16 weights is exact.
         source = NpzPolicy.load(run_dir / point["policy"])
