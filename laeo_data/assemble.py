@@ -16,6 +16,13 @@ def concat_shards(shards: Iterable[dict[str, np.ndarray]]) -> dict[str, np.ndarr
     return {key: np.concatenate([s[key] for s in shards]) for key in shards[0]}
 
 
+def val_episodes(episodes: int, val_every: int) -> np.ndarray:
+    """(E,) bool: which of a stream's episodes go to val (index ``val_every-1, 2*val_every-1,
+    ...``; none when ``val_every`` is 0)."""
+    index = np.arange(episodes)
+    return (index % val_every) == (val_every - 1) if val_every > 0 else np.zeros(episodes, bool)
+
+
 def split_train_val(
     flat: dict[str, np.ndarray],
     val_every: int,
@@ -28,7 +35,7 @@ def split_train_val(
     """
     lengths = flat["lengths"]
     n = len(lengths)
-    is_val = (np.arange(n) % val_every) == (val_every - 1) if val_every > 0 else np.zeros(n, bool)
+    is_val = val_episodes(n, val_every)
     obs_lengths = lengths + 1
     obs_episode = np.repeat(np.arange(n), obs_lengths)
     act_episode = np.repeat(np.arange(n), lengths)

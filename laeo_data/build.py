@@ -21,6 +21,7 @@ import numpy as np
 
 from laeo_data import collect, paths, reuse
 from laeo_data import fingerprint as fp
+from laeo_data.assemble import val_episodes
 from laeo_data.dataset import Split, SuccessExamples
 from laeo_data.recipes import (
     _RECORDED_AFTER_BUILD,
@@ -319,9 +320,8 @@ def _build_render(recipe: Recipe, runner: _Runner):
 def _stream_index(episodes: int, val_every: int) -> dict[str, np.ndarray]:
     """Each split's episodes as indices of the stream (the split of
     :func:`laeo_data.assemble.split_train_val`)."""
-    every = np.arange(episodes)
-    is_val = (every % val_every) == (val_every - 1) if val_every > 0 else np.zeros(episodes, bool)
-    return {"train": every[~is_val], "val": every[is_val]}
+    is_val = val_episodes(episodes, val_every)
+    return {"train": np.flatnonzero(~is_val), "val": np.flatnonzero(is_val)}
 
 
 def _render(

@@ -22,12 +22,14 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from laeo_data import fileio
+from laeo_data.assemble import val_episodes
 from laeo_data.dataset import Split
 from laeo_data.policy_behaviour import PolicyBehaviour
 from laeo_data.recipes import _RECORDED_AFTER_BUILD, Recipe, all_recipes, policy_model
@@ -98,7 +100,9 @@ class Donor:
     recipe: Recipe
     episodes: int
 
+    @cached_property
     def _splits(self) -> tuple[Split, Split]:
+        """The donor's splits, read once (images and sim states stay on disk until sliced)."""
         from laeo_data.format import load_dataset_file
 
         ds = load_dataset_file(self.path, lazy="chunked")
@@ -107,12 +111,11 @@ class Donor:
     def _order(self, train: Split, val: Split) -> tuple[np.ndarray, np.ndarray]:
         """Per stream episode: 0 (train) or 1 (val), and its index within that split
         (:func:`laeo_data.assemble.split_train_val` in reverse)."""
-        n = train.num_episodes + val.num_episodes
         every = self.recipe.stream.val_every
-        is_val = (np.arange(n) % every) == (every - 1) if every > 0 else np.zeros(n, bool)
+        is_val = val_episodes(train.num_episodes + val.num_episodes, every)
         if int(is_val.sum()) != val.num_episodes:
             raise ValueError(f"{self.path}: its splits do not follow val_every={every}")
-        local = np.empty(n, np.int64)
+        local = np.empty(len(is_val), np.int64)
         local[~is_val] = np.arange(train.num_episodes)
         local[is_val] = np.arange(val.num_episodes)
         return is_val.astype(np.int64), local
@@ -120,7 +123,7 @@ class Donor:
     def stream(self, episodes: int) -> dict[str, np.ndarray]:
         """The flat arrays of the stream's first ``episodes`` episodes, as collect shards
         give them (:func:`laeo_data.rollout.flatten`)."""
-        splits = self._splits()
+        splits = self._splits
         which, local = self._order(*splits)
         which, local = which[:episodes], local[:episodes]
         out: dict[str, np.ndarray] = {}
@@ -144,7 +147,7 @@ class Donor:
     def frames(self, episodes: np.ndarray) -> np.ndarray:
         """Every frame of the given stream episodes (each < :attr:`episodes`), in order;
         runs of episodes stored next to each other are read as one slice."""
-        splits = self._splits()
+        splits = self._splits
         which, local = self._order(*splits)
         spans: list[list[int]] = []
         for e in episodes:
