@@ -95,6 +95,19 @@ def test_a_goal_dims_run_saves_actors_acting_on_the_masked_goal(tmp_path):
     assert curve["config"]["agent"]["goal_dims"] == [3, 4, 5]
 
 
+def test_a_goal_dims_checkpoint_config_read_back_from_json_is_the_same_run():
+    """The saved config holds ``goal_dims`` as a JSON list; the resume must not call the run
+    that wrote it another run (it did, and a stopped goal-dims run could not continue)."""
+    from laeo_algo.online.trainer import OnlineConfig, _config_diff
+
+    cfg = _tiny((3, 4, 5))
+    saved = json.loads(json.dumps(cfg.to_dict()))
+    assert saved["agent"]["goal_dims"] == [3, 4, 5]
+    assert OnlineConfig(**saved).agent.goal_dims == (3, 4, 5)
+    assert _config_diff(cfg, saved) == []
+    assert _config_diff(_tiny((3, 4)), saved) == ["agent.goal_dims"]
+
+
 def test_goal_dims_out_of_range_or_with_per_reset_goals_are_refused(tmp_path):
     from laeo_algo.errors import RunError
     from laeo_algo.online.trainer import train_online

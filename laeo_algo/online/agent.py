@@ -52,6 +52,10 @@ class OnlineAgentConfig(GCRLConfig):
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
             raise ValueError(f"target_entropy must be finite or None, got {self.target_entropy}")
         if self.goal_dims is not None:
+            # A config read back from a checkpoint or JSON holds a list: keep one form, so a
+            # resumed run compares equal to the run that saved it.
+            if isinstance(self.goal_dims, list):
+                object.__setattr__(self, "goal_dims", tuple(self.goal_dims))
             dims = self.goal_dims
             if not dims or any(
                 isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in dims
