@@ -86,6 +86,23 @@ def card(name: str) -> dict[str, Any]:
     }
 
 
+def behaviour_label(behaviour: dict[str, Any]) -> str:
+    """A card's short name for what collected a stream: v1 noise around the expert, v2
+    emulated checkpoints, or v3 rollouts of a real agent's checkpoints (``policy``)."""
+    if not behaviour:
+        return "v1 noise"
+    if behaviour.get("kind") != "policy":
+        return "v2 checkpoints"
+    source = behaviour.get("run") or f"{len(behaviour.get('files', []))} actor files"
+    parts = [f"policy {source}"]
+    if behaviour.get("window"):
+        lo, hi = behaviour["window"]
+        parts.append(f"checkpoints {lo:,}-{hi:,}")
+    if behaviour.get("checkpoints"):
+        parts.append(f"+{len(behaviour['checkpoints'])} weighted")
+    return ", ".join(parts)
+
+
 def recipe_card(recipe: recipes.Recipe) -> dict[str, Any]:
     """What the recipe file records about a named dataset version (no build needed)."""
     from laeo_data.reference_scores import reference_scores
@@ -97,7 +114,7 @@ def recipe_card(recipe: recipes.Recipe) -> dict[str, Any]:
     return {
         "name": recipe.name,
         "version": recipe.version,
-        "behaviour": "v2 checkpoints" if recipe.stream.behaviour else "v1 noise",
+        "behaviour": behaviour_label(recipe.stream.behaviour),
         "env_id": recipe.env_id,
         "episodes": recipe.total_episodes,
         "frozen_success_rate": recipe.frozen_success_rate,

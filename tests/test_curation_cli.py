@@ -216,6 +216,20 @@ def test_recipe_cards_need_no_build(recipe_copy, results, capsys):
     assert "give it no names" in _error(capsys)
 
 
+def test_recipe_cards_name_each_behaviour_model_by_its_version():
+    from laeo_data.curation import behaviour_label, recipe_card
+
+    assert recipe_card(recipes.get_recipe("fetch_push_medium", 1))["behaviour"] == "v1 noise"
+    assert recipe_card(recipes.get_recipe("fetch_push_medium", 2))["behaviour"] == "v2 checkpoints"
+    v3 = recipe_card(recipes.get_recipe("fetch_push_medium", 3))["behaviour"]
+    assert v3 == "policy fetch_push/block, checkpoints 440,000-540,000"
+    weighted = {"kind": "policy", "run": "r", "checkpoints": [{"env_steps": 5, "share": 2.0}]}
+    assert behaviour_label(weighted) == "policy r, +1 weighted"
+    assert (
+        behaviour_label({"kind": "policy", "files": ["a.npz", "b.npz"]}) == "policy 2 actor files"
+    )
+
+
 class _Split:
     def __init__(self, episodes):
         self.num_episodes, self.num_transitions = episodes, 10 * episodes

@@ -106,10 +106,26 @@ def test_a_noise_parameter_moved_by_one_step_fails_the_fingerprint():
     ids=["error_scale", "checkpoint_share", "checkpoint_bias", "noise_range"],
 )
 def test_a_behaviour_parameter_moved_by_one_step_fails_the_fingerprint(change):
-    assert fingerprint.rebuild(recipes.get_recipe("fetch_push_medium")).matches
-    altered = _altered("fetch_push_medium", lambda raw: change(raw["behaviour"]))
+    # the v2 emulated-checkpoint behaviour (v3 is a policy window: its own test file)
+    assert fingerprint.rebuild(recipes.get_recipe("fetch_push_medium", 2)).matches
+    altered = _altered("fetch_push_medium-v2", lambda raw: change(raw["behaviour"]))
     check = fingerprint.rebuild(altered)
     assert not check.matches and "fetch_push_medium v2" in str(check.error())
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda b: b.update(window=[b["window"][0], b["window"][1] - 5000]),
+        lambda b: b.update(checkpoints=[{"env_steps": b["window"][0], "share": 1.5}]),
+    ],
+    ids=["window_one_checkpoint_shorter", "one_checkpoint_share"],
+)
+def test_a_v3_policy_window_or_share_moved_fails_the_fingerprint(change):
+    assert fingerprint.rebuild(recipes.get_recipe("fetch_push_medium", 3)).matches
+    altered = _altered("fetch_push_medium-v3", lambda raw: change(raw["behaviour"]))
+    check = fingerprint.rebuild(altered)
+    assert not check.matches and "fetch_push_medium v3" in str(check.error())
 
 
 def test_an_expert_gain_moved_by_one_step_fails_the_fingerprint(monkeypatch):
