@@ -210,7 +210,7 @@ def test_every_experiment_runs_at_tiny_scale_and_resumes(built_root, tmp_path, m
     assert {f"{n}.png" for n in EXPERIMENTS} <= figures
     # A learning-curve figure for every experiment whose records carry curves: the trained
     # policy on its dataset's own env (not planners, not RandomX's evaluations elsewhere).
-    with_curves = {n for n in EXPERIMENTS if n not in ("multitask", "random_x")}
+    with_curves = {n for n in EXPERIMENTS if n not in ("multitask", "v3_multitask", "random_x")}
     assert {f"{n}_curves.png" for n in with_curves} == figures - {f"{n}.png" for n in EXPERIMENTS}
     tables = (tmp_path / "tiny" / "tables.md").read_text()
     assert "### The claims, point by point" in tables and "LAEO (FetchReach)" in tables
@@ -428,3 +428,39 @@ def test_a_scale_pins_dataset_versions_without_renaming_its_rows(monkeypatch):
         cpu.dataset_ref("d")
     assert dataclasses.replace(cpu, data_version=None).dataset_ref("a") == "a"
     assert dataclasses.replace(cpu, data_version=3).dataset_ref("a") == "a"
+
+
+def test_the_v3_first_look_pins_v3_recipes_and_names_the_rows_it_waits_for(monkeypatch):
+    from laeo_algo.experiments import specs
+    from laeo_data import recipes
+
+    cpu = SCALES["cpu"]
+    cells = EXPERIMENTS["v3_first_look"].cells(cpu)
+    # every cell pins its v3 recipe, so the cpu scale's v2 pin leaves it alone
+    assert {cpu.dataset_ref(c.dataset) for c in cells} == {c.dataset for c in cells}
+    assert all(recipes.get_recipe(c.dataset).version == 3 for c in cells)
+    assert {c.method for c in cells} == {"laeo", "oril", "bc"}
+    assert {c.seed for c in cells} == {0, 1, 2}
+    # never the v2 reproduction's runs: no fit key in common with any other experiment
+    others = {
+        c.fit_key(cpu)
+        for n in EXPERIMENTS
+        if not n.startswith("v3_")
+        for c in EXPERIMENTS[n].cells(cpu)
+    }
+    v3 = {
+        c.fit_key(cpu) for n in ("v3_first_look", "v3_multitask") for c in EXPERIMENTS[n].cells(cpu)
+    }
+    assert not v3 & others
+    (mt,) = {c.dataset for c in EXPERIMENTS["v3_multitask"].cells(cpu)}
+    assert mt == "sawyer_drawer_random_x_medium-v3"
+    # a row whose v3 recipe is missing is left out, and the plan says which and why
+    real = recipes.versions
+    monkeypatch.setattr(
+        recipes,
+        "versions",
+        lambda n: [v for v in real(n) if not (n, v) == ("sawyer_window_open_medium", 3)],
+    )
+    assert {c.group for c in EXPERIMENTS["v3_first_look"].cells(cpu)} <= {"FetchPush (hard)"}
+    waiting = specs.v3_rows_waiting(cpu)
+    assert "SawyerWindowOpen (no sawyer_window_open_medium v3 yet)" in waiting

@@ -113,6 +113,7 @@ def plan(
             f"seeds {seeds}), {evals} evaluations, about {_minutes(seconds)}"
         )
         lines.extend(f"    build {b}" for b in builds)
+        lines.extend(f"    left out: {w}" for w in EXPERIMENTS[name].waiting(sc))
     lines.append(
         f"total: about {_minutes(total_s)} on a 2-core CPU at the measured rates, "
         f"{workers} run(s) at a time (--jobs {jobs}; a GPU machine is faster)"

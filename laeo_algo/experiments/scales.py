@@ -142,7 +142,11 @@ SCALES: dict[str, Scale] = {
         image_seeds=(0, 1, 2),
         image_methods=("laeo", "oril"),
         # 3 seeds (a comparison, not a headline claim) keep the total near the 8-hour budget.
-        experiment_seeds={"data_quality": (0, 1, 2), "low_quality_data": (0, 1, 2)},
+        experiment_seeds={
+            "data_quality": (0, 1, 2),
+            "low_quality_data": (0, 1, 2),
+            "v3_first_look": (0, 1, 2),
+        },
         # bf16 in, f32 accumulate: 1.4x the f32 steps/s of a small run pinned to one core.
         compute_dtype="bfloat16",
         description=(

@@ -1,4 +1,5 @@
-"""The paper's seven experiments (docs/results/README.md), and studies beyond the paper, as
+"""The paper's seven experiments (docs/results/README.md), and studies beyond the paper (the
+low-quality-data study, the datasets-v3 first look), as
 lists of cells, at three scales (:mod:`laeo_algo.experiments.scales`, re-exported here).
 
 A *cell* is one training run (dataset, method, seed, number of success examples) and the
@@ -48,6 +49,7 @@ __all__ = [
     "is_image_dataset",
     "policy_kind",
     "settings_label",
+    "v3_rows_waiting",
 ]
 
 
@@ -165,6 +167,8 @@ class Experiment:
     comparisons: Callable[[list[str]], list[Comparison]] = field(default=lambda rows: [])
     # What ``claim`` is: the paper's statement, or a study's own rule.
     claim_label: str = "Paper"
+    # Rows the experiment has but leaves out at a scale, and why (the plan lists them).
+    waiting: Callable[[Scale], list[str]] = field(default=lambda s: [])
 
 
 def _versus(rows: list[str], pairs: list[tuple[str, str]]) -> list[Comparison]:
@@ -319,7 +323,11 @@ def _random_x_cells(scale: Scale) -> list[Cell]:
     ]
 
 
-def _multitask_cells(scale: Scale) -> list[Cell]:
+def _multitask_cells(
+    scale: Scale, experiment: str = "multitask", version: int | None = None
+) -> list[Cell]:
+    """CEM and random actions on the six drawer tasks over the RandomX LAEO critic (of recipe
+    ``version`` when given, else the scale's)."""
     evals = tuple(
         EvalTarget(
             task,
@@ -331,11 +339,12 @@ def _multitask_cells(scale: Scale) -> list[Cell]:
         for task in MULTITASK_TASKS
         for policy in ("cem", "random")
     )
+    dataset = _name("sawyer_drawer_random_x_medium", scale)
     return [
         Cell(
+            experiment,
             "multitask",
-            "multitask",
-            _name("sawyer_drawer_random_x_medium", scale),
+            dataset if version is None else f"{dataset}-v{version}",
             "laeo",
             s,
             None,
@@ -398,6 +407,41 @@ def _study_comparisons(rows: list[str]) -> list[Comparison]:
         Comparison(r, v, r, "oril") for r in rows if r in STUDY_HARD_ROWS for v in STUDY_VARIANTS
     ]
     return out
+
+
+#: The v3 first look (datasets v3, beyond the reproduction): the paper's LAEO, ORIL and BC on
+#: the v3 sets where the v2 reproduction broke, each pinned to its v3 recipe (``name-v3``, so
+#: the cpu scale's v2 pin does not apply and the records never mix with the v2 ones). A row
+#: whose v3 recipe does not exist yet is left out, and the plan says so
+#: (:func:`v3_rows_waiting`); no verdict is claimed.
+V3 = 3
+V3_FIRST_LOOK_TASKS = [
+    ("FetchPush (hard)", "fetch_push_hard", None),
+    ("SawyerWindowOpen", "sawyer_window_open_medium", None),
+]
+V3_FIRST_LOOK_METHODS = ("laeo", "oril", "bc")
+
+
+def v3_rows_waiting(scale: Scale) -> list[str]:
+    """The first look's rows left out at ``scale`` because their v3 recipe does not exist."""
+    from laeo_data.recipes import versions
+
+    return [
+        f"{label} (no {_name(base, scale)} v{V3} yet)"
+        for label, base, _ in V3_FIRST_LOOK_TASKS
+        if V3 not in versions(_name(base, scale))
+    ]
+
+
+def _v3_first_look_cells(scale: Scale) -> list[Cell]:
+    from laeo_data.recipes import versions
+
+    groups = [
+        (label, f"{_name(base, scale)}-v{V3}", n)
+        for label, base, n in V3_FIRST_LOOK_TASKS
+        if V3 in versions(_name(base, scale))
+    ]
+    return _rows("v3_first_look", groups, V3_FIRST_LOOK_METHODS, scale)
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -499,6 +543,26 @@ EXPERIMENTS: dict[str, Experiment] = {
             _study_cells,
             comparisons=_study_comparisons,
             claim_label="Rule",
+        ),
+        Experiment(
+            "v3_first_look",
+            9,
+            "Beyond the paper: a first look at datasets v3 (an online agent's checkpoints)",
+            "None yet: a first look at the paper's LAEO, ORIL and BC on the v3 sets, beside the "
+            "v2 tables; the v3 reproduction is later work.",
+            V3_FIRST_LOOK_METHODS,
+            _v3_first_look_cells,
+            claim_label="Claim",
+            waiting=v3_rows_waiting,
+        ),
+        Experiment(
+            "v3_multitask",
+            10,
+            "Beyond the paper: CEM over the v3 RandomX critic on six drawer tasks (first look)",
+            "None yet: a first look beside the v2 multitask table.",
+            ("cem", "random"),
+            lambda s: _multitask_cells(s, "v3_multitask", V3),
+            claim_label="Claim",
         ),
     ]
 }
