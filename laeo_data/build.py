@@ -13,7 +13,7 @@ import json
 import os
 import time
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -187,11 +187,19 @@ class _Runner:
     ray_address: str | None
     #: Where donor files (:mod:`laeo_data.reuse`) are looked for; the target is never one.
     root: Path | None = None
+    #: Donor files this build has checksummed already (each is checked once per build).
+    verified_donors: set[Path] = field(default_factory=set)
 
     def donor(self, recipe: Recipe, *, frames: bool = False) -> reuse.Donor | None:
         if self.root is None:
             return None
-        return reuse.find_donor(recipe, self.root, frames=frames, exclude=self.shard_dir.name)
+        return reuse.find_donor(
+            recipe,
+            self.root,
+            frames=frames,
+            exclude=self.shard_dir.name,
+            verified=self.verified_donors,
+        )
 
     def run(self, jobs, subdir: str, desc: str, unit: str = "episode"):
         return collect.run_shards(

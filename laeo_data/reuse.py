@@ -161,10 +161,17 @@ class Donor:
 
 
 def find_donor(
-    recipe: Recipe, root: Path, *, frames: bool = False, exclude: str | None = None
+    recipe: Recipe,
+    root: Path,
+    *,
+    frames: bool = False,
+    exclude: str | None = None,
+    verified: set[Path] | None = None,
 ) -> Donor | None:
     """The valid donor in ``root`` holding the most of ``recipe``'s stream (with frames of
-    ``recipe``'s camera when ``frames``), or None. ``exclude``: a file name never to use."""
+    ``recipe``'s camera when ``frames``), or None. ``exclude``: a file name never to use.
+    ``verified``: files whose checksum one build has already checked (a render build asks for
+    a state donor and a frames donor, often the same file: one checksum, not two)."""
     if not enabled():
         return None
     key = stream_key(recipe)
@@ -183,14 +190,15 @@ def find_donor(
             continue
         candidates.append((other.total_episodes, other, path))
     for episodes, other, path in sorted(candidates, key=lambda c: -c[0]):
-        if _valid(other, path, frames=frames):
+        if _valid(other, path, frames=frames, verified=verified):
             return Donor(path, other, episodes)
     return None
 
 
-def _valid(recipe: Recipe, path: Path, *, frames: bool) -> bool:
+def _valid(recipe: Recipe, path: Path, *, frames: bool, verified: set[Path] | None) -> bool:
     """The file was built from ``recipe`` as it is now, by these package versions (and this
-    OpenGL driver, for frames), and its checksum verifies."""
+    OpenGL driver, for frames), and its checksum verifies (or is in ``verified``: checked
+    already by the caller's build; a file that verifies is added to it)."""
     from laeo_data.format import load_dataset_file, read_metadata, verify_file
 
     try:
@@ -206,7 +214,10 @@ def _valid(recipe: Recipe, path: Path, *, frames: bool) -> bool:
             return False
         if frames and opengl != gl_versions():
             return False
-        verify_file(path)
+        if verified is None or path not in verified:
+            verify_file(path)
+            if verified is not None:
+                verified.add(path)
         train = load_dataset_file(path, lazy="chunked").train
         needed = ("qpos", "qvel", "reset_seeds", "policy_params") + (("images",) if frames else ())
         if any(getattr(train, attr) is None for attr in needed):

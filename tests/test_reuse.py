@@ -157,6 +157,17 @@ def test_a_corrupt_or_stale_donor_is_skipped(tmp_path, monkeypatch):
     stale = json.loads(json.dumps(state.raw))
     stale["seed"] = stale.get("seed", 0) + 1  # as if the recipe changed after the build
     assert reuse.find_donor(parse_recipe(stale), root) is None
+    # One build checks each donor's checksum once: a second lookup (a render build's frames
+    # donor, often the state donor's file) reads the set the first one filled.
+    from laeo_data import format as fmt
+
+    calls = []
+    with monkeypatch.context() as patch:
+        patch.setattr(fmt, "verify_file", calls.append)
+        verified: set = set()
+        assert reuse.find_donor(image, root, verified=verified) is not None
+        assert reuse.find_donor(image, root, verified=verified) is not None
+    assert calls == [path] and verified == {path}
     data = bytearray(path.read_bytes())
     middle = len(data) // 2
     data[middle : middle + 64] = bytes(64)
