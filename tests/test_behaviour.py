@@ -144,13 +144,15 @@ def test_v2_recipes_use_the_behaviour_model_and_keep_v1_frozen():
         assert v2.behaviour and not v2.noise
         assert v1.noise and not v1.behaviour
         assert isinstance(recipes.policy_model(v2), BehaviourModel)
-    for name in ("fetch_reach_hard", "sawyer_drawer_close_medium"):  # v3: saved actors
-        latest = recipes.get_recipe(name)
+    for name in ("fetch_push_medium", "fetch_reach_hard", "sawyer_drawer_close_medium"):
+        latest = recipes.get_recipe(name)  # v3: saved actors
         assert latest.version == 3 and latest.behaviour["kind"] == "policy"
         assert isinstance(recipes.policy_model(latest), PolicyBehaviour)
-    image = recipes.get_recipe("fetch_push_image_0.1x")
-    assert recipes.render_source(image).version == 2
-    assert recipes.render_source(recipes.get_recipe("fetch_push_image_0.1x", 1)).version == 1
+    # each image version renders its own state version's stream
+    for version in (1, 2, 3):
+        image = recipes.get_recipe("fetch_push_image_0.1x", version)
+        assert recipes.render_source(image).version == version
+    assert recipes.render_source(recipes.get_recipe("fetch_push_image_0.1x")).version == 3
 
 
 def test_recording_measurements_keeps_a_v2_builds_content_hash(tmp_path):
