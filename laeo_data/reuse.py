@@ -174,6 +174,7 @@ def find_donor(
     a state donor and a frames donor, often the same file: one checksum, not two)."""
     if not enabled():
         return None
+    verified = set() if verified is None else verified
     key = stream_key(recipe)
     camera = _camera_key(recipe)
     candidates = []
@@ -195,7 +196,7 @@ def find_donor(
     return None
 
 
-def _valid(recipe: Recipe, path: Path, *, frames: bool, verified: set[Path] | None) -> bool:
+def _valid(recipe: Recipe, path: Path, *, frames: bool, verified: set[Path]) -> bool:
     """The file was built from ``recipe`` as it is now, by these package versions (and this
     OpenGL driver, for frames), and its checksum verifies (or is in ``verified``: checked
     already by the caller's build; a file that verifies is added to it)."""
@@ -214,10 +215,9 @@ def _valid(recipe: Recipe, path: Path, *, frames: bool, verified: set[Path] | No
             return False
         if frames and opengl != gl_versions():
             return False
-        if verified is None or path not in verified:
+        if path not in verified:
             verify_file(path)
-            if verified is not None:
-                verified.add(path)
+            verified.add(path)
         train = load_dataset_file(path, lazy="chunked").train
         needed = ("qpos", "qvel", "reset_seeds", "policy_params") + (("images",) if frames else ())
         if any(getattr(train, attr) is None for attr in needed):

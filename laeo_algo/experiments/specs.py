@@ -422,25 +422,28 @@ V3_FIRST_LOOK_TASKS = [
 V3_FIRST_LOOK_METHODS = ("laeo", "oril", "bc")
 
 
-def v3_rows_waiting(scale: Scale) -> list[str]:
-    """The first look's rows left out at ``scale`` because their v3 recipe does not exist."""
+def _v3_first_look_groups(scale: Scale) -> tuple[list[tuple[str, str, int | None]], list[str]]:
+    """The first look's rows at ``scale``: (label, pinned v3 dataset, examples) of those whose
+    v3 recipe exists, and why each other row is left out."""
     from laeo_data.recipes import versions
 
-    return [
-        f"{label} (no {_name(base, scale)} v{V3} yet)"
-        for label, base, _ in V3_FIRST_LOOK_TASKS
-        if V3 not in versions(_name(base, scale))
-    ]
+    present, waiting = [], []
+    for label, base, n in V3_FIRST_LOOK_TASKS:
+        name = _name(base, scale)
+        if V3 in versions(name):
+            present.append((label, f"{name}-v{V3}", n))
+        else:
+            waiting.append(f"{label} (no {name} v{V3} yet)")
+    return present, waiting
+
+
+def v3_rows_waiting(scale: Scale) -> list[str]:
+    """The first look's rows left out at ``scale`` because their v3 recipe does not exist."""
+    return _v3_first_look_groups(scale)[1]
 
 
 def _v3_first_look_cells(scale: Scale) -> list[Cell]:
-    from laeo_data.recipes import versions
-
-    groups = [
-        (label, f"{_name(base, scale)}-v{V3}", n)
-        for label, base, n in V3_FIRST_LOOK_TASKS
-        if V3 in versions(_name(base, scale))
-    ]
+    groups = _v3_first_look_groups(scale)[0]
     return _rows("v3_first_look", groups, V3_FIRST_LOOK_METHODS, scale)
 
 
