@@ -464,3 +464,46 @@ def test_the_v3_first_look_pins_v3_recipes_and_names_the_rows_it_waits_for(monke
     assert {c.group for c in EXPERIMENTS["v3_first_look"].cells(cpu)} <= {"FetchPush (hard)"}
     waiting = specs.v3_rows_waiting(cpu)
     assert "SawyerWindowOpen (no sawyer_window_open_medium v3 yet)" in waiting
+
+
+def test_the_v3_study_reruns_the_hard_rows_on_v3_recipes_and_waits_for_missing_ones(monkeypatch):
+    from laeo_algo.experiments import specs
+    from laeo_data import recipes
+
+    cpu = SCALES["cpu"]
+    cells = EXPERIMENTS["v3_low_quality_data"].cells(cpu)
+    assert {c.group for c in cells} <= set(specs.STUDY_HARD_ROWS)
+    assert all(recipes.get_recipe(c.dataset).version == 3 for c in cells)
+    assert {cpu.dataset_ref(c.dataset) for c in cells} == {c.dataset for c in cells}
+    for row in {c.group for c in cells}:
+        mine = [c for c in cells if c.group == row]
+        assert {(c.label, c.seed) for c in mine} == {
+            (m, s) for m in specs.STUDY_METHODS for s in (0, 1, 2)
+        }
+    assert not any(c.diagnose for c in cells)
+    # cheap runs first, the TD critic's last; never a v2 run's key
+    assert [c.label == "laeo_td" for c in cells] == sorted(c.label == "laeo_td" for c in cells)
+    v2 = {c.fit_key(cpu) for c in EXPERIMENTS["low_quality_data"].cells(cpu)}
+    assert not {c.fit_key(cpu) for c in cells} & v2
+    # with both v3 recipes the rows' paper LAEO and ORIL runs are the first look's, trained once
+    real = recipes.versions
+    monkeypatch.setattr(
+        recipes, "versions", lambda n: sorted({*real(n), 3}) if n == "fetch_push_hard" else real(n)
+    )
+    from laeo_algo.experiments import scales
+
+    for module in (specs, scales):  # the pretended recipe has no file to read its kind from
+        monkeypatch.setattr(module, "is_image_dataset", lambda name: False)
+    both = EXPERIMENTS["v3_low_quality_data"].cells(cpu)
+    assert {c.group for c in both} == set(specs.STUDY_HARD_ROWS)
+    assert specs.v3_study_rows_waiting(cpu) == []
+    first_look = {c.fit_key(cpu) for c in EXPERIMENTS["v3_first_look"].cells(cpu)}
+    shared = {c.label for c in both if c.fit_key(cpu) in first_look}
+    assert shared == {"laeo", "oril"}
+    # without any v3 hard recipe the experiment plans nothing and says why
+    monkeypatch.setattr(recipes, "versions", lambda n: [v for v in real(n) if v != 3])
+    assert EXPERIMENTS["v3_low_quality_data"].cells(cpu) == []
+    assert specs.v3_study_rows_waiting(cpu) == [
+        "FetchPush (hard) (no fetch_push_hard v3 yet)",
+        "FetchReach (hard) (no fetch_reach_hard v3 yet)",
+    ]

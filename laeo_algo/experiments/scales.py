@@ -146,6 +146,7 @@ SCALES: dict[str, Scale] = {
             "data_quality": (0, 1, 2),
             "low_quality_data": (0, 1, 2),
             "v3_first_look": (0, 1, 2),
+            "v3_low_quality_data": (0, 1, 2),
         },
         # bf16 in, f32 accumulate: 1.4x the f32 steps/s of a small run pinned to one core.
         compute_dtype="bfloat16",

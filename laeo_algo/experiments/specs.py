@@ -50,6 +50,7 @@ __all__ = [
     "policy_kind",
     "settings_label",
     "v3_rows_waiting",
+    "v3_study_rows_waiting",
 ]
 
 
@@ -377,8 +378,16 @@ STUDY_HARD_ROWS = ("FetchPush (hard)", "FetchReach (hard)")
 
 def _study_cells(scale: Scale) -> list[Cell]:
     """The study's cells in the order the runner trains them (cheap runs first, see below)."""
+    return _study_order(
+        _grid("low_quality_data", STUDY_TASKS, ("laeo", "oril", "bc_success"), scale)
+    )
+
+
+def _study_order(grid: list[Cell]) -> list[Cell]:
+    """The study's grid of (row, paper LAEO / ORIL / bc_success, seed) with every variant added,
+    in the order the runner trains them (cheap runs first, see below)."""
     cells = []
-    for cell in _grid("low_quality_data", STUDY_TASKS, ("laeo", "oril", "bc_success"), scale):
+    for cell in grid:
         if cell.method != "laeo":
             cells.append(cell)
             continue
@@ -390,7 +399,7 @@ def _study_cells(scale: Scale) -> list[Cell]:
         for c in cells
         if c.method == "laeo" and not c.variant
     ]
-    order = {label: i for i, (label, _, _) in enumerate(STUDY_TASKS)}
+    order = {label: i for i, label in enumerate(dict.fromkeys(c.group for c in grid))}
     # Row by row: the paper's LAEO, bc_success and ORIL (cheap or shared), then the variants,
     # cheapest first; the TD critic's runs (the costliest) come after every row's.
     rank = {m: i for i, m in enumerate(("laeo", "bc_success", "oril", *reversed(STUDY_VARIANTS)))}
@@ -425,10 +434,18 @@ V3_FIRST_LOOK_METHODS = ("laeo", "oril", "bc")
 def _v3_first_look_groups(scale: Scale) -> tuple[list[tuple[str, str, int | None]], list[str]]:
     """The first look's rows at ``scale``: (label, pinned v3 dataset, examples) of those whose
     v3 recipe exists, and why each other row is left out."""
+    return _v3_groups(V3_FIRST_LOOK_TASKS, scale)
+
+
+def _v3_groups(
+    tasks: list[tuple[str, str, int | None]], scale: Scale
+) -> tuple[list[tuple[str, str, int | None]], list[str]]:
+    """Of ``tasks``' rows at ``scale``: (label, pinned v3 dataset, examples) of those whose v3
+    recipe exists, and why each other row is left out."""
     from laeo_data.recipes import versions
 
     present, waiting = [], []
-    for label, base, n in V3_FIRST_LOOK_TASKS:
+    for label, base, n in tasks:
         name = _name(base, scale)
         if V3 in versions(name):
             present.append((label, f"{name}-v{V3}", n))
@@ -445,6 +462,24 @@ def v3_rows_waiting(scale: Scale) -> list[str]:
 def _v3_first_look_cells(scale: Scale) -> list[Cell]:
     groups = _v3_first_look_groups(scale)[0]
     return _rows("v3_first_look", groups, V3_FIRST_LOOK_METHODS, scale)
+
+
+#: The low-quality-data study's hard rows rerun on datasets v3 (issue 26: "when datasets v3
+#: lands, rerun the hard rows on it"), each pinned to its v3 recipe like the first look; a row
+#: whose v3 recipe does not exist yet is left out and the plan says so.
+V3_STUDY_TASKS = [t for t in STUDY_TASKS if t[0] in STUDY_HARD_ROWS]
+
+
+def v3_study_rows_waiting(scale: Scale) -> list[str]:
+    """The v3 study's hard rows left out at ``scale`` because their v3 recipe does not exist."""
+    return _v3_groups(V3_STUDY_TASKS, scale)[1]
+
+
+def _v3_study_cells(scale: Scale) -> list[Cell]:
+    groups = _v3_groups(V3_STUDY_TASKS, scale)[0]
+    grid = _rows("v3_low_quality_data", groups, ("laeo", "oril", "bc_success"), scale)
+    # The mechanism was read on v2 (docs/algorithm.md); the v3 rerun records no diagnostics.
+    return [dataclasses.replace(c, diagnose=False) for c in _study_order(grid)]
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -566,6 +601,18 @@ EXPERIMENTS: dict[str, Experiment] = {
             ("cem", "random"),
             lambda s: _multitask_cells(s, "v3_multitask", V3),
             claim_label="Claim",
+        ),
+        Experiment(
+            "v3_low_quality_data",
+            11,
+            "Beyond the paper: the low-quality-data study's hard rows on datasets v3",
+            "Experiment 8's rule, judged again on the v3 hard sets: does the paper's LAEO keep "
+            "its place as the default when the data come from an online agent's checkpoints?",
+            STUDY_METHODS,
+            _v3_study_cells,
+            comparisons=_study_comparisons,
+            claim_label="Question",
+            waiting=v3_study_rows_waiting,
         ),
     ]
 }
