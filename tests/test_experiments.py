@@ -490,9 +490,9 @@ def test_the_v3_study_reruns_the_hard_rows_on_v3_recipes_and_waits_for_missing_o
     monkeypatch.setattr(
         recipes, "versions", lambda n: sorted({*real(n), 3}) if n == "fetch_push_hard" else real(n)
     )
-    from laeo_algo.experiments import scales
+    from laeo_algo.experiments import cells, scales
 
-    for module in (specs, scales):  # the pretended recipe has no file to read its kind from
+    for module in (cells, specs, scales):  # the pretended recipe has no file to read its kind from
         monkeypatch.setattr(module, "is_image_dataset", lambda name: False)
     both = EXPERIMENTS["v3_low_quality_data"].cells(cpu)
     assert {c.group for c in both} == set(specs.STUDY_HARD_ROWS)
