@@ -2,6 +2,11 @@
 
 Every named dataset a test needs is built once per session, into one shared folder
 (:func:`build_small`), whichever test asks first; the tests that read it share that file.
+The suite runs on every usable CPU (pytest-xdist, ``-n auto --dist loadfile`` in
+pyproject.toml: a module's tests stay on one worker, so its module-scoped fixtures are made
+once; on the 2-core machine this measured faster than ``--dist worksteal``). The workers
+share that folder, and a build's file lock makes a second worker wait for the first's file
+instead of building it again. ``-n 0`` runs serially.
 
 Lanes are markers on the tests themselves. Every ``tests/test_*.py`` module declares one at
 module level (``tests/test_lanes.py`` fails naming a module that does not):
@@ -51,6 +56,19 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         )
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """``-n auto`` (pyproject.toml) runs one worker per CPU this process may use.
+
+    xdist's own count is the physical cores, one on a 2-vCPU machine; ``sched_getaffinity``
+    also follows ``taskset``. ``LAEO_TEST_WORKERS`` overrides it.
+    """
+    override = os.environ.get("LAEO_TEST_WORKERS")
+    if override:
+        return int(override)
+    usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    return max(1, len(usable) if usable else os.cpu_count() or 1)
+
+
 @pytest.fixture(scope="session")
 def built_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Where the session builds named datasets (small variants), shared by all tests.
@@ -58,7 +76,16 @@ def built_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ``LAEO_TEST_DATA_DIR`` keeps builds between runs (handy locally); otherwise a fresh folder.
     """
     root = os.environ.get("LAEO_TEST_DATA_DIR")
-    return Path(root) if root else tmp_path_factory.mktemp("laeo-datasets")
+    if root:
+        return Path(root)
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # Under pytest-xdist each worker has its own basetemp (pytest-N/popen-gwK); their
+        # common parent is one per run, so the workers share builds. builder.build takes a
+        # file lock per dataset: a second worker waits for the first and reuses its file.
+        shared = tmp_path_factory.getbasetemp().parent / "laeo-datasets"
+        shared.mkdir(exist_ok=True)
+        return shared
+    return tmp_path_factory.mktemp("laeo-datasets")
 
 
 @pytest.fixture(scope="session")
