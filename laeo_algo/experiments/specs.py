@@ -220,23 +220,23 @@ STUDY_HARD_ROWS = ("FetchPush (hard)", "FetchReach (hard)")
 
 def _study_cells(scale: Scale) -> list[Cell]:
     """The study's cells in the order the runner trains them (cheap runs first, see below)."""
-    return _study_order(
-        _grid("low_quality_data", STUDY_TASKS, ("laeo", "oril", "bc_success"), scale)
-    )
+    grid = _grid("low_quality_data", STUDY_TASKS, ("laeo", "oril", "bc_success"), scale)
+    return _study_order(grid, STUDY_DIAGNOSED_ROWS)
 
 
-def _study_order(grid: list[Cell]) -> list[Cell]:
+def _study_order(grid: list[Cell], diagnosed_rows: tuple[str, ...]) -> list[Cell]:
     """The study's grid of (row, paper LAEO / ORIL / bc_success, seed) with every variant added,
-    in the order the runner trains them (cheap runs first, see below)."""
+    in the order the runner trains them (cheap runs first, see below). On ``diagnosed_rows``
+    every variant run and the paper's LAEO on seed 0 record the critic diagnostics."""
     cells = []
     for cell in grid:
         if cell.method != "laeo":
             cells.append(cell)
             continue
-        diagnose = cell.group in STUDY_DIAGNOSED_ROWS
+        diagnose = cell.group in diagnosed_rows
         cells.append(dataclasses.replace(cell, diagnose=diagnose and cell.seed == 0))
     variants = [
-        dataclasses.replace(c, variant=v, diagnose=c.group in STUDY_DIAGNOSED_ROWS)
+        dataclasses.replace(c, variant=v, diagnose=c.group in diagnosed_rows)
         for v in reversed(STUDY_VARIANTS)
         for c in cells
         if c.method == "laeo" and not c.variant
@@ -273,12 +273,6 @@ V3_FIRST_LOOK_TASKS = [
 V3_FIRST_LOOK_METHODS = ("laeo", "oril", "bc")
 
 
-def _v3_first_look_groups(scale: Scale) -> tuple[list[tuple[str, str, int | None]], list[str]]:
-    """The first look's rows at ``scale``: (label, pinned v3 dataset, examples) of those whose
-    v3 recipe exists, and why each other row is left out."""
-    return _v3_groups(V3_FIRST_LOOK_TASKS, scale)
-
-
 def _v3_groups(
     tasks: list[tuple[str, str, int | None]], scale: Scale
 ) -> tuple[list[tuple[str, str, int | None]], list[str]]:
@@ -298,11 +292,11 @@ def _v3_groups(
 
 def v3_rows_waiting(scale: Scale) -> list[str]:
     """The first look's rows left out at ``scale`` because their v3 recipe does not exist."""
-    return _v3_first_look_groups(scale)[1]
+    return _v3_groups(V3_FIRST_LOOK_TASKS, scale)[1]
 
 
 def _v3_first_look_cells(scale: Scale) -> list[Cell]:
-    groups = _v3_first_look_groups(scale)[0]
+    groups = _v3_groups(V3_FIRST_LOOK_TASKS, scale)[0]
     return _rows("v3_first_look", groups, V3_FIRST_LOOK_METHODS, scale)
 
 
@@ -321,7 +315,7 @@ def _v3_study_cells(scale: Scale) -> list[Cell]:
     groups = _v3_groups(V3_STUDY_TASKS, scale)[0]
     grid = _rows("v3_low_quality_data", groups, ("laeo", "oril", "bc_success"), scale)
     # The mechanism was read on v2 (docs/algorithm.md); the v3 rerun records no diagnostics.
-    return [dataclasses.replace(c, diagnose=False) for c in _study_order(grid)]
+    return _study_order(grid, diagnosed_rows=())
 
 
 EXPERIMENTS: dict[str, Experiment] = {
