@@ -59,14 +59,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """``-n auto`` (pyproject.toml) runs one worker per CPU this process may use.
 
-    xdist's own count is the physical cores, one on a 2-vCPU machine; ``sched_getaffinity``
-    also follows ``taskset``. ``LAEO_TEST_WORKERS`` overrides it.
+    xdist's own count is the physical cores, one on a 2-vCPU machine; the affinity mask
+    (:func:`laeo_algo.parallel.available_cores`, as training's ``--jobs`` uses) also follows
+    ``taskset``. ``LAEO_TEST_WORKERS`` overrides it.
     """
     override = os.environ.get("LAEO_TEST_WORKERS")
     if override:
         return int(override)
-    usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    return max(1, len(usable) if usable else os.cpu_count() or 1)
+    from laeo_algo.parallel import available_cores
+
+    return len(available_cores())
 
 
 @pytest.fixture(scope="session")
