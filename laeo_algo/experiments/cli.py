@@ -7,6 +7,10 @@ writes the project's own: ``docs/results`` of the checkout for ``reproduce`` and
 ``reproduce-report`` (the committed tables), ``benchmarks/results`` for ``investigate`` (the
 committed study records).
 
+``laeo reproduce ... --backend ray [--address ADDR]`` trains each run as a Ray task on a
+cluster (:mod:`laeo_algo.experiments.ray_backend`, docs/distributed.md); with ``--plan`` it
+prints the cluster-sized plan (``--workers N ...``: the cluster sizes).
+
 ``laeo investigate DATASET [--method M] [--set FIELD=VALUE ...] [--seeds S ...]`` reruns one
 cell of a reproduction as ``laeo reproduce --scale cpu`` does (its preset, compute dtype and
 evaluation protocol), with config fields changed and any ``--steps`` / ``--points``
@@ -54,7 +58,36 @@ def add_experiment_parsers(
     )
     r.add_argument("--scale", default="cpu", choices=list(SCALES))
     add_results_options(r, PROJECT_TABLES)
-    r.add_argument("--jobs", type=positive, default=1, help="training runs at once (processes)")
+    r.add_argument(
+        "--jobs",
+        type=positive,
+        default=None,
+        help="training runs at once: worker processes on this machine (default 1); with "
+        "--backend ray, the most Ray tasks in flight (default: no cap, Ray runs as many as "
+        "the cluster's CPUs/GPUs allow at the scale's resources per run)",
+    )
+    r.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local worker processes (default) or one Ray task per training run on a cluster "
+        "(pip install 'laeo[ray]'; docs/distributed.md); records are written here either way",
+    )
+    r.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address (auto, or ray://head:10001), with --backend ray; default: "
+        "start a local Ray instance",
+    )
+    r.add_argument(
+        "--workers",
+        type=positive,
+        nargs="+",
+        default=None,
+        metavar="N",
+        help="with --plan --backend ray: the cluster sizes to give the wall time for, in GPUs "
+        "(in CPUs at a scale whose runs take no GPU; default 1 8 32)",
+    )
     r.add_argument("--force", action="store_true", help="rerun cells that have results")
     r.add_argument(
         "--rows",
@@ -116,6 +149,18 @@ def _reproduce(args: argparse.Namespace) -> None:
     from laeo_algo.experiments.runner import run_experiments
     from laeo_algo.experiments.specs import EXPERIMENTS
 
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address is the Ray cluster's: use it with --backend ray")
+    if args.workers is not None and not (args.plan and args.backend == "ray"):
+        raise UsageError("--workers sizes the cluster of a plan: use it with --plan --backend ray")
+    if args.backend == "ray" and not args.plan:  # the plan needs no Ray: size a cluster first
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise UsageError(
+                "--backend ray needs Ray: pip install 'laeo[ray]' (the same laeo version on "
+                "every node of the cluster)"
+            ) from None
     out = results_out(args)
     names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
     if args.rows:  # an unknown row is a usage error, before any build or run
@@ -132,7 +177,7 @@ def _reproduce(args: argparse.Namespace) -> None:
     if args.plan:
         from laeo_algo.experiments.plan import plan
 
-        print(plan(names, args.scale, out, **common))
+        print(plan(names, args.scale, out, backend=args.backend, workers=args.workers, **common))
         return
     paths = run_experiments(
         names,
@@ -140,6 +185,8 @@ def _reproduce(args: argparse.Namespace) -> None:
         out,
         force=args.force,
         progress=not args.no_progress,
+        backend=args.backend,
+        address=args.address,
         **common,
     )
     for path in write_report(out, args.scale):

@@ -41,6 +41,9 @@ from laeo_algo.experiments.specs import (
 from laeo_algo.parallel import imap_parallel
 from laeo_data.format import content_hash
 
+#: Where :func:`run_experiments` trains: worker processes here, or Ray tasks on a cluster.
+BACKENDS = ("local", "ray")
+
 #: What a study runs after training: ``f(agent, dataset)`` -> fields added to the record.
 AfterFit = Callable[[Any, Any], Mapping[str, Any]]
 
@@ -219,6 +222,22 @@ def run_fit(
     return records
 
 
+def run_fit_checked(
+    cell: Cell,
+    targets: tuple[EvalTarget, ...],
+    scale_name: str | Scale,
+    data_root: str | None,
+    expected: Mapping[str, str],
+) -> list[dict[str, Any]]:
+    """:func:`run_fit` after checking the run's datasets against the driver's builds
+    (``expected``: dataset ref -> content sha256; a missing one is built here first:
+    :func:`~laeo_algo.experiments.ray_backend.check_datasets`). The Ray backend's task."""
+    from laeo_algo.experiments.ray_backend import check_datasets
+
+    check_datasets(expected, data_root)
+    return run_fit(cell, targets, scale_name, data_root)
+
+
 def run_cell(
     dataset: str,
     method: str = "laeo",
@@ -332,18 +351,25 @@ def run_experiments(
     scale: str = "cpu",
     out: str | os.PathLike[str] | None = None,
     *,
-    jobs: int = 1,
+    jobs: int | None = None,
     force: bool = False,
     data_root: str | os.PathLike[str] | None = None,
     progress: bool = True,
     groups: list[str] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict[str, Path]:
     """Run (or resume) experiments at a scale; returns the JSON path of each experiment.
 
     ``out``: the results folder (default ``$LAEO_RESULTS_DIR`` or ``~/.laeo/results``; the
     project's own tables are ``docs/results`` of the checkout, ``laeo reproduce
-    --project-results``). ``jobs`` > 1 trains that many cells at once in worker processes, at most one per core, each
-    pinned to its core with one XLA thread (:func:`laeo_algo.parallel.run_parallel`).
+    --project-results``). ``backend="local"``: ``jobs`` (default 1) > 1 trains that many cells
+    at once in worker processes, at most one per core, each pinned to its core with one XLA
+    thread (:func:`laeo_algo.parallel.run_parallel`). ``backend="ray"``: every training run is
+    a Ray task (:mod:`laeo_algo.experiments.ray_backend`) with the scale's ``ray_num_cpus`` /
+    ``ray_num_gpus``, on the cluster at ``address`` (``"auto"``, ``"ray://head:10001"``;
+    ``None``: a local Ray instance); ``jobs`` then caps the tasks in flight (default: no cap).
+    Either way the records are written here, by this process, as each run finishes.
     ``force`` reruns cells that already have results. ``data_root`` is where datasets are
     built/found (default ``$LAEO_DATA_DIR``). ``groups`` runs only those rows (table row
     labels such as ``"FetchPush"``), to split a long reproduction into chunks; the files keep
@@ -351,6 +377,14 @@ def run_experiments(
     """
     if scale not in SCALES:
         raise KeyError(f"unknown scale {scale!r}; known: {list(SCALES)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"address {address!r} is for backend='ray' (got backend={backend!r})")
+    if backend == "ray":
+        from laeo_data.ray_backend import _require_ray
+
+        _require_ray()  # before any build: Ray missing is one clear error
     names = list(EXPERIMENTS) if not names else list(names)
     from laeo_data.paths import results_dir
 
@@ -415,18 +449,39 @@ def run_experiments(
             )
 
     work = [(cell, tuple(targets), scale, root) for cell, targets in units.values()]
-    # jobs > 1: one spawned worker per core (never more), pinned, one XLA thread each; records
-    # are saved as each run finishes. Ctrl-C / SIGTERM terminate the workers (laeo_algo.parallel).
-    for i, (k, records) in enumerate(imap_parallel(run_fit, work, jobs), 1):
+    if backend == "ray":
+        from laeo_algo.experiments.ray_backend import imap_ray
+
+        # Each task checks its datasets against the builds made above before it trains.
+        def expected(cell: Cell, targets: tuple[EvalTarget, ...]) -> dict[str, str]:
+            used = [cell.dataset, *(t.example_dataset for t in targets if t.example_dataset)]
+            return {sc.dataset_ref(n): built[n] for n in used}
+
+        done = imap_ray(
+            run_fit_checked,
+            [(*w, expected(w[0], w[1])) for w in work],
+            num_cpus=sc.ray_num_cpus,
+            num_gpus=sc.ray_num_gpus,
+            address=address,
+            max_in_flight=jobs,
+        )
+    else:
+        # jobs > 1: one spawned worker per core (never more), pinned, one XLA thread each.
+        # Ctrl-C / SIGTERM terminate the workers (laeo_algo.parallel).
+        done = imap_parallel(run_fit, work, 1 if jobs is None else jobs)
+    # Records are saved as each run finishes, whichever backend trains it.
+    for i, (k, records) in enumerate(done, 1):
         finished(i, work[k][0], records)
     return paths if not units else save()
 
 
 __all__ = [
+    "BACKENDS",
     "POLICY_BUILDERS",
     "RandomPolicy",
     "learning_curve",
     "run_cell",
     "run_experiments",
     "run_fit",
+    "run_fit_checked",
 ]

@@ -58,6 +58,11 @@ class Scale:
     # reproduction was made on v1/v2 data: a v3 recipe must not move its rows silently; records
     # keep the plain names, and the build each was measured on is checked by its content hash.
     data_version: int | None = 2
+    # Resources of one training run as a Ray task (``laeo reproduce --backend ray``): how it
+    # runs, not what it computes, so no fit key, record key or results file depends on them
+    # (:data:`EXECUTION_FIELDS`).
+    ray_num_cpus: float = 1.0
+    ray_num_gpus: float = 0.0
 
     def steps_for(self, dataset: str) -> int:
         """Gradient steps of a run on ``dataset`` (a recipe name): image or state steps."""
@@ -92,11 +97,18 @@ class Scale:
         return base + self.dataset_suffix
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
+        """The scale as its results files record it (what the runs compute: without the
+        :data:`EXECUTION_FIELDS`)."""
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in EXECUTION_FIELDS}
         d["cem"] = dataclasses.asdict(self.cem)
         d["datasets"] = dict(self.datasets)
         d["experiment_seeds"] = {k: list(v) for k, v in self.experiment_seeds.items()}
         return d
+
+
+#: ``Scale`` fields that say how runs execute, not what they compute: left out of
+#: :meth:`Scale.to_dict` (and never part of a fit key), so results do not depend on them.
+EXECUTION_FIELDS = frozenset({"ray_num_cpus", "ray_num_gpus"})
 
 
 SCALES: dict[str, Scale] = {
@@ -172,6 +184,7 @@ SCALES: dict[str, Scale] = {
         cem=CEMConfig(),
         cem_episodes=20,
         description="the paper's datasets and networks (docs/algorithm.md); for a GPU machine",
+        ray_num_gpus=1.0,  # the GPU scale: one GPU per training run on a cluster
     ),
 }
 
