@@ -173,6 +173,8 @@ def test_pins_in_pyproject_are_the_frozen_versions():
         if "==" in requirement:
             dist, version = requirement.split("==")
             pins[dist.strip()] = version.strip()
+    # jax is pinned for its GPU plugin, not for the datasets (tests/test_accelerator_paths.py).
+    pins.pop("jax", None)
     assert pins == fingerprint.FROZEN_VERSIONS
 
 
