@@ -217,7 +217,10 @@ def fit(
             method's class (``laeo_algo.registry.CONFIG_CLASSES``). ``None`` picks the preset by
             backend (:func:`default_preset`: ``paper`` on a GPU/TPU, ``small`` on a CPU) and
             prints one line with the choice, the reason and the expected wall time, measured on
-            a short warm-up. ``config="paper"`` forces the paper preset anywhere.
+            a short warm-up. ``config="paper"`` forces the paper preset anywhere. The presets'
+            ``compute_dtype="auto"`` is resolved here (:mod:`laeo_algo.dtype_choice`: bf16
+            where this machine's bf16 matmuls are faster, else f32; a resumed run keeps its
+            checkpoint's); the returned agent's config and the checkpoints record the result.
         method: ``"laeo"`` (default), ``"gcrl"``, ``"bc"``, ``"oril"``, ``"purl"`` or
             ``"td3bc_oracle"`` (the oracle-reward upper bound: the only method that reads the
             dataset's ``success`` flags); see ``laeo_algo.registry.AGENTS``.
@@ -284,7 +287,16 @@ def fit(
         normalizer=normalizer,
     )
     spec = DataSpec.from_data(data)
+    ckpt = checkpoint_path(checkpoint_dir) if checkpoint_dir is not None else None
+    stored = read_checkpoint(ckpt) if ckpt is not None and resume and ckpt.exists() else None
+    if stored is not None and getattr(cfg, "compute_dtype", None) == "auto":
+        # Resuming: "auto" keeps the dtype the run started in (another machine may choose
+        # another), so the run continues with the same numerics.
+        was = _current_form(method, stored[0].get("config"))
+        if isinstance(was, dict) and was.get("compute_dtype") in ("float32", "bfloat16"):
+            cfg = cfg.replace(compute_dtype=was["compute_dtype"])
     impl = agent_cls(cfg, spec)
+    cfg = impl.config  # "auto" resolved: the concrete dtype is what the run records
     meta = {
         "agent": method,
         "config": config_to_dict(cfg),
@@ -299,9 +311,8 @@ def fit(
     meta = json.loads(json.dumps(meta))  # the form it has once read back (tuples -> lists)
 
     state = impl.init(jax.random.PRNGKey(seed))
-    ckpt = checkpoint_path(checkpoint_dir) if checkpoint_dir is not None else None
-    if ckpt is not None and resume and ckpt.exists():
-        old_meta, raw = read_checkpoint(ckpt)
+    if stored is not None:
+        old_meta, raw = stored
         old_meta = {**old_meta, "config": _current_form(method, old_meta.get("config"))}
         for key in ("agent", "config", "spec", "seed", "num_success_examples", "obs_norm"):
             if old_meta.get(key) != meta[key]:

@@ -25,6 +25,7 @@ critic's own ``phi``/``psi`` applied to the tiled population; the only path for 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -35,6 +36,7 @@ import numpy as np
 
 from laeo_algo.agents.base import AgentBase
 from laeo_algo.cem_config import CEMConfig
+from laeo_algo.dtype_choice import resolve_compute_dtype
 from laeo_algo.networks import ComputeDtype, ContrastiveCritic, matmul
 
 #: The paper's CEM (the default of every function here).
@@ -161,7 +163,10 @@ def cem_action(
     key: jax.Array,
     config: CEMConfig = PAPER_CEM,
 ) -> tuple[jax.Array, jax.Array]:
-    """Jitted CEM action ``(action_dim,)`` and its score for one observation and example."""
+    """Jitted CEM action ``(action_dim,)`` and its score for one observation and example.
+
+    ``config.compute_dtype`` must be concrete here (:class:`CEMPolicy` resolves ``"auto"``;
+    :func:`resolved_cem_config` does it for a direct call)."""
     critic = getattr(impl, "critic", None)
     if config.scoring == "folded" and isinstance(critic, ContrastiveCritic):
         score_fn = folded_scorer(critic, params["critic"], obs, example, config.compute_dtype)
@@ -169,6 +174,16 @@ def cem_action(
         score = partial(population_score, impl, params, obs, example=example)
         score_fn = lambda a: score(actions=a)  # noqa: E731
     return cem_maximize(score_fn, key, impl.spec.action_dim, config)
+
+
+def resolved_cem_config(config: CEMConfig, agent: Any) -> CEMConfig:
+    """``config`` with ``compute_dtype="auto"`` resolved for this machine at the folded
+    scorer's shapes: (population, widest critic hidden layer) (laeo_algo.dtype_choice)."""
+    if config.compute_dtype != "auto":
+        return config
+    hidden = getattr(agent.config, "critic_hidden", None) or (256,)
+    dtype = resolve_compute_dtype("auto", rows=config.population, width=max(hidden))
+    return dataclasses.replace(config, compute_dtype=dtype)  # type: ignore[arg-type]
 
 
 class CEMPolicy:
@@ -185,7 +200,7 @@ class CEMPolicy:
         """``agent``: a trained :class:`laeo_algo.Agent` with a critic score; ``example``: one
         success observation (state vector or image); ``key``: a PRNG key or an int seed."""
         self.agent = agent
-        self.config = config or CEMConfig()
+        self.config = resolved_cem_config(config or CEMConfig(), agent)
         # The example and every observation enter the critic as the agent saw them in training
         # (standardised states, raw uint8 images).
         self.example = agent.normalize(example)

@@ -4,10 +4,9 @@ so that the experiment specs and the ``laeo`` command read them without importin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
-if TYPE_CHECKING:
-    from laeo_algo.networks import ComputeDtype
+from laeo_algo.dtype_choice import ComputeDtypeSetting, check_setting
 
 CEMScoring = Literal["folded", "apply"]
 
@@ -24,8 +23,10 @@ class CEMConfig:
     # How the population is scored (module doc): "folded" for contrastive critics, "apply" the
     # generic critic call (what CEM did before; kept to measure against).
     scoring: CEMScoring = "folded"
-    # Input precision of the folded path's hidden GEMMs (f32 accumulation either way).
-    compute_dtype: ComputeDtype = "bfloat16"
+    # Input precision of the folded path's hidden GEMMs (f32 accumulation either way); "auto":
+    # the faster here at (population, critic hidden) shapes, resolved by CEMPolicy
+    # (laeo_algo.dtype_choice). The default stays bf16, what the recorded CEM results used.
+    compute_dtype: ComputeDtypeSetting = "bfloat16"
 
     def __post_init__(self) -> None:
         if not 0 < self.elites <= self.population:
@@ -34,10 +35,7 @@ class CEMConfig:
             raise ValueError("iterations, init_var and min_var must be positive")
         if self.scoring not in ("folded", "apply"):
             raise ValueError(f"scoring must be 'folded' or 'apply', got {self.scoring!r}")
-        if self.compute_dtype not in ("float32", "bfloat16"):
-            raise ValueError(
-                f"compute_dtype must be 'float32' or 'bfloat16', got {self.compute_dtype!r}"
-            )
+        check_setting(self.compute_dtype)
 
 
 __all__ = ["CEMConfig", "CEMScoring"]

@@ -92,7 +92,14 @@ def matmul(x: jax.Array, w: jax.Array, compute_dtype: ComputeDtype = "float32") 
     if compute_dtype == "float32":
         return jax.lax.dot_general(x, w, (((x.ndim - 1,), (0,)), ((), ())))
     if compute_dtype != "bfloat16":
-        raise ValueError(f"compute_dtype must be 'float32' or 'bfloat16', got {compute_dtype!r}")
+        hint = (
+            " ('auto' is resolved where a run starts: laeo_algo.dtype_choice.resolve_config)"
+            if compute_dtype == "auto"
+            else ""
+        )
+        raise ValueError(
+            f"compute_dtype must be 'float32' or 'bfloat16', got {compute_dtype!r}{hint}"
+        )
     lead = x.shape[:-1]
     y = _bf16_matmul(x.reshape(-1, x.shape[-1]), w)
     return y.reshape((*lead, w.shape[-1]))

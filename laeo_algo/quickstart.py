@@ -77,7 +77,7 @@ def fit_and_evaluate(
         "skipped_seeds": [int(s) for s in res.skipped_seeds],
         "reset_options": res.reset_options,
         "critic_acc": last.get("critic_acc"),
-        "compute_dtype": cfg.compute_dtype,
+        "compute_dtype": agent.config.compute_dtype,  # as resolved ("auto" -> concrete)
         "seconds": round(time.time() - started, 1),
     }
 

@@ -7,6 +7,7 @@ method is that file plus one line in :data:`_AGENT_CLASSES`. Everything else her
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from laeo_algo.agents.base import AgentBase, ConfigMixin, config_to_dict
@@ -76,8 +77,17 @@ def get_config(preset: Any = None, method: str | None = None, **overrides: Any) 
 
 
 def config_from_meta(method: str, config: dict[str, Any]) -> Any:
-    """Rebuild the config a checkpoint stored with :func:`config_to_dict`."""
-    return agent_class(method).config_class(**config)
+    """Rebuild the config a checkpoint stored with :func:`config_to_dict`.
+
+    A stored config without ``compute_dtype`` predates mixed precision and was computed in
+    float32: it is rebuilt so (not as the class default ``"auto"``, which could differ here).
+    """
+    cls = agent_class(method).config_class
+    if "compute_dtype" not in config and any(
+        f.name == "compute_dtype" for f in dataclasses.fields(cls)
+    ):
+        config = {**config, "compute_dtype": "float32"}
+    return cls(**config)
 
 
 __all__ = [

@@ -29,6 +29,12 @@ from pathlib import Path
 
 import pytest
 
+# The presets' compute_dtype="auto" picks bf16 or f32 by measuring this machine; the tests were
+# calibrated in f32, so the suite forces f32 for itself and the processes it starts (set at
+# import: before any test, inherited by xdist workers and subprocesses). The tests of "auto"
+# itself (tests/test_dtype_choice.py) override it with monkeypatch.
+os.environ["LAEO_COMPUTE_DTYPE"] = "float32"
+
 #: Fixtures that build named datasets: a test that requests one must be marked slow (builds
 #: take seconds to minutes), so the fast lane skips it.
 BUILDING_FIXTURES = frozenset({"build_small", "built_root"})

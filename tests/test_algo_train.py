@@ -276,7 +276,9 @@ def test_fit_without_config_picks_the_preset_by_backend(ds, capsys, monkeypatch)
     assert api.default_preset() == ("paper", "JAX runs on gpu")
     monkeypatch.undo()
     agent = laeo_algo.fit(ds, steps=60, eval_every=0, progress=False)
-    assert agent.config == laeo_algo.get_config("small") and agent.step == 60
+    # The preset's compute_dtype "auto" resolves to f32 (conftest forces it for the suite).
+    want = laeo_algo.get_config("small", compute_dtype="float32")
+    assert agent.config == want and agent.step == 60
     line = capsys.readouterr().out
     assert "using the 'small' preset (JAX runs on the CPU)" in line
     assert "60 steps, expected about" in line and "config='paper' forces" in line

@@ -111,11 +111,11 @@ def test_presets_are_the_documented_values_for_every_method() -> None:
         shared = (small.batch_size, small.image_batch_size, small.steps, small.steps_per_call)
         assert shared == (256, 64, 20_000, 50), m
         assert (small.compute_dtype, small.conv_impl, small.num_success_examples) == (
-            "float32",
+            "auto",
             "im2col",
             None,
         )
-        assert small.conv_layers == ((16, 8, 4), (32, 4, 2)) and paper.compute_dtype == "bfloat16"
+        assert small.conv_layers == ((16, 8, 4), (32, 4, 2)) and paper.compute_dtype == "auto"
         for f in ("critic_hidden", "actor_hidden", "reward_hidden"):
             if hasattr(small, f):
                 assert (getattr(small, f), getattr(paper, f)) == ((256, 256), (1024, 1024)), (m, f)

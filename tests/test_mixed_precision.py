@@ -143,16 +143,17 @@ def test_bf16_logits_match_f32_on_a_fixed_batch(is_image: bool) -> None:
 
 
 def test_compute_dtype_is_validated() -> None:
-    with pytest.raises(ValueError, match="compute_dtype must be 'float32' or 'bfloat16'"):
+    with pytest.raises(ValueError, match="compute_dtype must be one of 'auto', 'float32', 'bf"):
         get_config("small", compute_dtype="float16")
 
 
 def test_preset_dtypes() -> None:
+    # Every preset leaves the choice to the machine ("auto", resolved when a run starts).
     from laeo_algo.registry import METHOD_PRESETS
 
     for method, presets in METHOD_PRESETS.items():
-        assert presets["paper"].compute_dtype == "bfloat16", method
-        assert presets["small"].compute_dtype == "float32", method
+        for name, cfg in presets.items():
+            assert cfg.compute_dtype == "auto", (method, name)
 
 
 @pytest.mark.slow

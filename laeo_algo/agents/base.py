@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from laeo_algo.dtype_choice import check_setting, resolve_config
 from laeo_algo.networks import SMALL_TORSO
 
 if TYPE_CHECKING:
@@ -82,9 +83,7 @@ class ConfigMixin:
         impl = getattr(self, "conv_impl", "auto")
         if impl not in ("auto", "xla", "im2col"):
             raise ValueError(f"conv_impl must be 'auto', 'xla' or 'im2col', got {impl!r}")
-        dt = getattr(self, "compute_dtype", "float32")
-        if dt not in ("float32", "bfloat16"):
-            raise ValueError(f"compute_dtype must be 'float32' or 'bfloat16', got {dt!r}")
+        check_setting(getattr(self, "compute_dtype", "auto"))
         if getattr(self, "steps_per_call", 1) < 1:
             raise ValueError("steps_per_call must be >= 1")
         d = getattr(self, "discount", 0.5)
@@ -101,10 +100,12 @@ SMALL_COMMON: dict[str, Any] = {
     "conv_impl": "im2col",
     "steps": 20_000,
     "steps_per_call": 50,
-    # f32: bf16 measured faster here too (small state 1.97x, small image 1.11x, under load), but
-    # the small preset's recorded results and calibrated tests were measured in f32; pass
-    # compute_dtype="bfloat16" to use it (learning check in docs/algorithm.md).
-    "compute_dtype": "float32",
+    # "auto": bf16 where this machine's bf16 matmuls beat f32 at the preset's shapes, else f32
+    # (laeo_algo.dtype_choice; resolved when a run starts). bf16 measured 1.97x (small state)
+    # and 1.11x (small image) on an AMX CPU, and slower than f32 on others. The small preset's
+    # recorded results and calibrated tests were measured in f32 (the test suite forces f32
+    # with LAEO_COMPUTE_DTYPE; learning check in docs/algorithm.md).
+    "compute_dtype": "auto",
     # The small datasets are small: use their whole example pool.
     "num_success_examples": None,
 }
@@ -186,7 +187,10 @@ class AgentBase:
     needs_success: ClassVar[bool] = False
 
     def __init__(self, config: Any, spec: DataSpec) -> None:
-        self.config = config
+        # The networks compute in a concrete dtype: "auto" is resolved here, for this machine
+        # and this agent's shapes (a subclass that reads ``config`` before calling this resolves
+        # it first with :func:`resolved_config`).
+        self.config = resolved_config(config, spec)
         self.spec = spec
 
     def init(self, key: jax.Array) -> TrainState:  # pragma: no cover - interface
@@ -221,6 +225,13 @@ class AgentBase:
 
     def __eq__(self, other: object) -> bool:
         return type(self) is type(other) and (self.config, self.spec) == (other.config, other.spec)  # type: ignore[attr-defined]
+
+
+def resolved_config(config: C, spec: DataSpec) -> C:
+    """``config`` with ``compute_dtype="auto"`` resolved for this machine and the batch and
+    hidden widths it trains with (:func:`laeo_algo.dtype_choice.resolve_config`); a config
+    with a concrete dtype comes back as it is."""
+    return resolve_config(config, spec.is_image)  # type: ignore[no-any-return]
 
 
 def dummy_obs(spec: DataSpec, channels_factor: int = 1) -> jax.Array:

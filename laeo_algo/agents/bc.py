@@ -20,7 +20,8 @@ from laeo_algo.agents.base import (
     dummy_obs,
     make_presets,
 )
-from laeo_algo.networks import NATURE_TORSO, Actor, ComputeDtype, ConvImpl, ConvLayers
+from laeo_algo.dtype_choice import ComputeDtypeSetting
+from laeo_algo.networks import NATURE_TORSO, Actor, ConvImpl, ConvLayers
 from laeo_algo.sampling import DeviceData, Transitions, sample_transitions
 
 
@@ -38,7 +39,7 @@ class BCConfig(ConfigMixin):
     image_batch_size: int = 256
     conv_layers: ConvLayers = NATURE_TORSO
     conv_impl: ConvImpl = "auto"
-    compute_dtype: ComputeDtype = "bfloat16"  # as LAEOConfig.compute_dtype
+    compute_dtype: ComputeDtypeSetting = "auto"  # as LAEOConfig.compute_dtype
     steps: int = 500_000
     steps_per_call: int = 10
     num_success_examples: int | None = None  # examples are not used; kept for a uniform fit()
@@ -65,6 +66,7 @@ class BCAgent(AgentBase):
 
     def __init__(self, config: BCConfig, spec: DataSpec) -> None:
         super().__init__(config, spec)
+        config = self.config  # compute_dtype resolved
         self.actor = Actor(
             hidden=config.actor_hidden,
             action_dim=spec.action_dim,

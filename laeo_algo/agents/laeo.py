@@ -24,10 +24,10 @@ from laeo_algo.agents.base import (
     make_presets,
     soft_update,
 )
+from laeo_algo.dtype_choice import ComputeDtypeSetting
 from laeo_algo.networks import (
     NATURE_TORSO,
     Actor,
-    ComputeDtype,
     ContrastiveCritic,
     ConvImpl,
     ConvLayers,
@@ -89,12 +89,15 @@ class LAEOConfig(ConfigMixin):
     # "im2col": the same function computed as patch matmuls (25x faster than XLA:CPU's conv
     # gradients here); "auto": im2col on CPU, XLA convolutions on GPU/TPU.
     conv_impl: ConvImpl = "auto"
-    # Matmul inputs in bf16 with f32 accumulation; parameters, optimiser state, losses, logits
-    # and log-probs stay f32 (laeo_algo.networks). The paper preset uses bf16: 2.1-2.4x the f32
-    # steps/s on this CPU's bf16 matrix units (and the fast path on a GPU). On the CPU the
-    # im2col conv torso stays f32 either way (bf16 measured 1.4-3x slower there: 16-64 output
-    # channels). The small preset keeps f32, see base.SMALL_COMMON.
-    compute_dtype: ComputeDtype = "bfloat16"
+    # Matmul input precision: "bfloat16" (bf16 inputs, f32 accumulation; parameters, optimiser
+    # state, losses, logits and log-probs stay f32: laeo_algo.networks), "float32", or "auto"
+    # (every preset): bf16 where this machine's bf16 matmuls at the config's batch x hidden
+    # shapes beat f32 by a margin, else f32, resolved when the run starts and recorded
+    # concretely in the trained agent's config and checkpoints (laeo_algo.dtype_choice). bf16
+    # gave 2.1-2.4x the paper preset's f32 steps/s on an AMX CPU (and is the fast path on a
+    # GPU); other CPUs gain less or nothing. On the CPU the im2col conv torso stays f32 either way
+    # (bf16 measured 1.4-3x slower there: 16-64 output channels).
+    compute_dtype: ComputeDtypeSetting = "auto"
     # Training length and how many gradient steps one jitted call runs (lax.scan).
     steps: int = 500_000
     steps_per_call: int = 10
@@ -272,6 +275,7 @@ class LAEOAgent(AgentBase):
 
     def __init__(self, config: LAEOConfig, spec: DataSpec) -> None:
         super().__init__(config, spec)
+        config = self.config  # compute_dtype resolved
         conv = config.conv_layers if spec.is_image else None
         self.critic = ContrastiveCritic(
             hidden=config.critic_hidden,

@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.agents.base import DataSpec, make_presets
+from laeo_algo.agents.base import DataSpec, make_presets, resolved_config
 from laeo_algo.agents.td3bc import SMALL_NETWORKS, ClassifierReward, TD3BCAgent, TD3BCConfig
 
 
@@ -56,4 +56,5 @@ class ORILAgent(TD3BCAgent):
     config: ORILConfig
 
     def __init__(self, config: ORILConfig, spec: DataSpec) -> None:
+        config = resolved_config(config, spec)  # the classifier is built before the base
         super().__init__(config, spec, ClassifierReward(config, spec, bce_loss))

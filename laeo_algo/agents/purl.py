@@ -11,7 +11,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 
-from laeo_algo.agents.base import DataSpec, make_presets
+from laeo_algo.agents.base import DataSpec, make_presets, resolved_config
 from laeo_algo.agents.oril import SMALL_REWARD_NETWORKS, ORILConfig
 from laeo_algo.agents.td3bc import ClassifierReward, TD3BCAgent
 
@@ -64,5 +64,6 @@ class PURLAgent(TD3BCAgent):
     config: PURLConfig
 
     def __init__(self, config: PURLConfig, spec: DataSpec) -> None:
+        config = resolved_config(config, spec)  # the classifier is built before the base
         loss = partial(pu_loss, eta=config.pu_eta)
         super().__init__(config, spec, ClassifierReward(config, spec, loss))

@@ -39,9 +39,9 @@ from laeo_algo.agents.base import (
     make_presets,
     soft_update,
 )
+from laeo_algo.dtype_choice import ComputeDtypeSetting
 from laeo_algo.networks import (
     NATURE_TORSO,
-    ComputeDtype,
     ConvImpl,
     ConvLayers,
     DeterministicActor,
@@ -80,7 +80,7 @@ class TD3BCConfig(ConfigMixin):
     image_batch_size: int = 256
     conv_layers: ConvLayers = NATURE_TORSO
     conv_impl: ConvImpl = "auto"
-    compute_dtype: ComputeDtype = "bfloat16"  # as LAEOConfig.compute_dtype
+    compute_dtype: ComputeDtypeSetting = "auto"  # as LAEOConfig.compute_dtype
     steps: int = 500_000
     steps_per_call: int = 10
     num_success_examples: int | None = 200  # as LAEOConfig (the oracle ignores them)
@@ -221,6 +221,7 @@ class TD3BCAgent(AgentBase):
 
     def __init__(self, config: TD3BCConfig, spec: DataSpec, reward_model: RewardModel) -> None:
         super().__init__(config, spec)
+        config = self.config  # compute_dtype resolved
         self.reward_model = reward_model
         conv = config.conv_layers if spec.is_image else None
         self.critic = QCritic(

@@ -213,7 +213,8 @@ def run_fit(
                 "final_metrics": {
                     k: _finite_or_none(v, 5) for k, v in (agent.log.metrics or [{}])[-1].items()
                 },
-                "config": config_to_dict(cfg),
+                # The trained config: "auto" resolved to the dtype the run computed in.
+                "config": config_to_dict(agent.config),
                 "device": jax.devices()[0].platform,
                 **({"curve": curve} if on_curve else {}),
                 **extra,

@@ -88,6 +88,8 @@ class OnlineConfig:
             raise ValueError(
                 f"grad_steps_per_env_step must be > 0, got {self.grad_steps_per_env_step}"
             )
+        if self.agent.compute_dtype == "auto":  # online always computes in f32 (below)
+            object.__setattr__(self, "agent", self.agent.replace(compute_dtype="float32"))
         if self.agent.compute_dtype != "float32":
             raise ValueError(
                 "the online agent computes in float32 (agent.compute_dtype), so that the saved "
