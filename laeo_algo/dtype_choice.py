@@ -270,8 +270,10 @@ def _cores() -> int:
 
 def machine_busy() -> str | None:
     """Why a measurement now would be unrepresentative (the 1-minute load average above the
-    cores this process may use), or ``None`` when the machine is quiet enough to cache it."""
-    load, cores = _load(), _cores()
+    machine's cores), or ``None`` when the machine is quiet enough to cache it. The whole
+    machine's cores, not this process's: the load is the whole machine's, and two pinned
+    one-core workers (``--jobs 2``) load a 2-core machine to 2 without making it busy."""
+    load, cores = _load(), os.cpu_count() or 1
     if load is not None and load > cores:
         return f"the machine was busy (load {load:.1f} on {cores} cores)"
     return None
