@@ -37,6 +37,7 @@ import laeo_data  # first: it selects the headless GL backend before mujoco is i
 import gymnasium as gym
 import mujoco
 import numpy as np
+from machine import machine_record
 
 from laeo_data import build as builder
 from laeo_data import collect, recipes
@@ -298,6 +299,7 @@ def main() -> None:
                 "ratios": ratios,
                 "estimate": estimate,
                 "laeo": laeo_data.__version__,
+                "machine": machine_record(),
             },
             indent=2,
         )

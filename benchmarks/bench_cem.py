@@ -28,6 +28,7 @@ from typing import Any
 import jax
 import numpy as np
 from load_note import load_record
+from machine import machine_record
 
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
@@ -131,6 +132,7 @@ def main() -> None:
                 "devices": [str(d) for d in jax.devices()],
                 "cpu_count": os.cpu_count(),
                 **load_record(),
+                "machine": machine_record(),
                 "platform": platform.platform(),
                 "jax": jax.__version__,
             },

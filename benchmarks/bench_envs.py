@@ -24,6 +24,7 @@ import laeo_data  # first: it selects the headless GL backend before mujoco is i
 import gymnasium as gym
 import mujoco
 import numpy as np
+from machine import machine_record
 
 from laeo_data.envs.rendering import camera_preset
 
@@ -119,7 +120,8 @@ def main() -> None:
         "mujoco": mujoco.__version__,
         "gl": __import__("os").environ.get("MUJOCO_GL"),
     }
-    RESULTS.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    doc = {"meta": meta, "rows": rows, "machine": machine_record()}
+    RESULTS.write_text(json.dumps(doc, indent=2))
     print(f"wrote {RESULTS}")
 
 

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from machine import machine_record
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "bench_load.json"
@@ -406,6 +407,7 @@ def memory_1x(
         "machine": {
             "cpus": os.cpu_count(),
             "ram_gb": os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 1e9,
+            **machine_record(),
         },
     }
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -571,6 +573,7 @@ def main() -> None:
     results["workdir"] = str(work)
     fmt_version = fmt.FORMAT_VERSION
     results["format_version"] = fmt_version
+    results["machine"] = machine_record()
 
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=1))

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import jax
+from machine import machine_record
 
 from laeo_algo.agents.base import run_steps
 from laeo_algo.online.config import get_online_config
@@ -107,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_average_at_start": load,
         "load_average_at_end": os.getloadavg(),
         "tasks": rows,
+        "machine": machine_record(),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")

@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import machine_record
+
 from laeo_data import build as builder
 from laeo_data import recipes
 
@@ -54,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                 "render_s": round(render, 1),
                 "cpu_count": os.cpu_count(),
                 "load_average_at_start": load_at_start,
+                "machine": machine_record(),
             },
             indent=1,
         )

@@ -18,6 +18,17 @@ seeds run one after the other in this process (``--jobs 1``: one process using e
 against two worker processes of :func:`laeo_algo.parallel.run_parallel` (``--jobs 2``: one
 pinned one-thread process per core), and once more unpinned (XLA thread flags only), and
 reports seeds per hour.
+
+The ``fit`` case (in the default run; ``--fit-only`` stores just its ``"fit"`` entry into the
+existing JSON) times the path users call: ``laeo_algo.fit`` on a real dataset
+(fetch_push_medium_small-v1, built from its recipe on first use), ``--fit-preset`` small
+(default) or paper, in f32, bf16 and ``compute_dtype="auto"``, one short fit per dtype in turn
+after a compiling warm-up, each timed by the steps/s its training log reports. It prints the
+median steps/s per dtype, the bf16/f32 ratio beside the matching synthetic case's, and auto /
+max(f32, bf16) (1.0: auto picked the faster). Every JSON entry carries ``machine``
+(benchmarks/machine.py: CPU model, JAX device, matmul peaks).
+
+    python benchmarks/bench_train.py --fit-only --seconds 20          # the fit case alone
 """
 
 from __future__ import annotations
@@ -34,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from load_note import load_record
+from machine import machine_record, matmul_peak
 
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
@@ -54,7 +66,13 @@ CASES: dict[str, tuple[str, dict[str, Any], bool]] = {
     "paper-image-im2col": ("paper", {"conv_impl": "im2col", "steps_per_call": 2}, True),
     "small-image": ("small", {}, True),
 }
-DEFAULT = ["paper-state", "small-state", "paper-image-im2col", "small-image"]
+#: The ``fit`` case: a real dataset through ``laeo_algo.fit`` in each of FIT_DTYPES.
+FIT_CASE = "fit"
+DEFAULT = ["paper-state", "small-state", "paper-image-im2col", "small-image", FIT_CASE]
+FIT_DATASET = "fetch_push_medium_small-v1"
+FIT_DTYPES = ("float32", "bfloat16", "auto")
+#: The synthetic case with the networks and batch of each ``--fit-preset`` (its state set).
+FIT_SYNTHETIC = {"small": "small-state", "paper": "paper-state"}
 
 
 def synthetic_data(
@@ -85,25 +103,6 @@ def synthetic_data(
         act_starts=jnp.asarray(act_starts),
         examples=jnp.asarray(ex),
     )
-
-
-def matmul_peak(dtype: str, n: int = 2048, seconds: float = 2.0) -> float:
-    """Best GFLOP/s of an n^3 product over repeated timings: f32, or bf16 in / f32 out."""
-    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-    if dtype == "bfloat16":
-        a = a.astype(jnp.bfloat16)
-    f = jax.jit(
-        lambda x: jax.lax.dot_general(
-            x, x, (((1,), (0,)), ((), ())), preferred_element_type=jnp.float32
-        )
-    )
-    f(a).block_until_ready()
-    best, t_end = 0.0, time.perf_counter() + seconds
-    while time.perf_counter() < t_end:
-        t = time.perf_counter()
-        f(a).block_until_ready()
-        best = max(best, 2 * n**3 / (time.perf_counter() - t) / 1e9)
-    return best
 
 
 def flops_per_step(agent: LAEOAgent, state: Any, data: DeviceData) -> float:
@@ -172,6 +171,95 @@ def bench_case(name: str, seconds: float) -> list[dict[str, Any]]:
             }
         )
     return rows
+
+
+def bench_fit(
+    preset: str, seconds: float, dataset: str = FIT_DATASET, chunks: int | None = None
+) -> dict[str, Any]:
+    """``laeo_algo.fit`` on ``dataset`` (built from its recipe on first use) in f32, bf16 and
+    ``"auto"``: the median steps/s the training log reports, per dtype.
+
+    A warm-up fit per dtype compiles its program (jit keeps it: a later fit with the same config
+    and data shapes reuses it; "auto" resolves to one of the other two programs). Then rounds of
+    one fit per dtype, the order rotated every round, until about ``seconds`` per dtype (at
+    least 3 rounds). Each fit runs ``chunks + 1`` jitted calls; its log's steps/s leaves out the
+    first call, so what is timed is training as users get it, compilation and set-up excluded.
+    """
+    import laeo_data
+    from laeo_algo import fit
+    from laeo_algo.dtype_choice import BF16_MARGIN, choose_compute_dtype, workload_shape
+
+    ds = laeo_data.load(dataset, quiet=True)
+    base = get_config(preset)
+    cfgs = {dt: base.replace(compute_dtype=dt) for dt in FIT_DTYPES}
+    n = base.steps_per_call
+
+    def one(dt: str, k: int) -> tuple[float, str]:
+        steps = n * (k + 1)
+        agent = fit(ds, cfgs[dt], steps=steps, eval_every=0, progress=False, log_every=steps)
+        return float(agent.log.steps_per_second), agent.config.compute_dtype
+
+    t0 = time.perf_counter()
+    warm = {dt: one(dt, 1) for dt in FIT_DTYPES}
+    warm_s = time.perf_counter() - t0
+    if chunks is None:  # each fit's timed part lasts about seconds / 3 at the slowest dtype
+        slowest = min(w[0] for w in warm.values())
+        chunks = max(2, int(np.ceil(min(seconds / 3, 10.0) * slowest / n)))
+    rounds: list[list[float]] = []
+    t_end = time.perf_counter() + len(FIT_DTYPES) * seconds
+    while time.perf_counter() < t_end or len(rounds) < 3:
+        k = len(rounds) % len(FIT_DTYPES)
+        order = FIT_DTYPES[k:] + FIT_DTYPES[:k]
+        got = {dt: one(dt, chunks)[0] for dt in order}
+        rounds.append([got[dt] for dt in FIT_DTYPES])
+    sps = np.asarray(rounds)  # (rounds, dtypes) steps/s
+    med = {dt: float(np.median(sps[:, j])) for j, dt in enumerate(FIT_DTYPES)}
+    choice = choose_compute_dtype(*workload_shape(base), announce=False)
+    return {
+        "preset": preset,
+        "dataset": dataset,
+        "steps_per_call": n,
+        "batch": base.batch_size,
+        "steps_per_fit": n * (chunks + 1),
+        "timed_steps_per_fit": n * chunks,
+        "rounds": len(rounds),
+        "warmup_s": warm_s,
+        "steps_per_s": med,
+        "steps_per_s_rounds": sps.tolist(),
+        # median over rounds of the side-by-side ratio, as the synthetic cases
+        "bf16_over_f32": float(np.median(sps[:, 1] / sps[:, 0])),
+        "auto_over_best": med["auto"] / max(med["float32"], med["bfloat16"]),
+        "auto_dtype": warm["auto"][1],
+        "auto_source": choice.source,
+        "auto_matmul_ratio": choice.ratio,
+        "auto_margin": BF16_MARGIN,
+        "synthetic_case": FIT_SYNTHETIC.get(preset),
+    }
+
+
+def synthetic_ratio(rows: list[dict[str, Any]], case: str | None) -> float | None:
+    """The bf16/f32 ratio of a synthetic ``case`` among ``rows`` (None: not run)."""
+    got = [r["speedup_vs_float32"] for r in rows if r["case"] == case and r["dtype"] != DTYPES[0]]
+    return float(got[0]) if got else None
+
+
+def print_fit(fit: dict[str, Any]) -> None:
+    """The fit case's rows (table columns: case, dtype, batch, steps/s, x f32) and its ratios."""
+    name = f"fit-{fit['preset']}"
+    f32 = fit["steps_per_s"]["float32"]
+    for dt, sps in fit["steps_per_s"].items():
+        short = {"float32": "f32", "bfloat16": "bf16"}.get(fit["auto_dtype"], "?")
+        label = f"auto:{short}" if dt == "auto" else dt
+        print(f"{name:<20} {label:<9} {fit['batch']:>5} {sps:>9.2f} {sps / f32:>6.2f}")
+    syn = fit.get("synthetic_bf16_over_f32")
+    syn_text = f"{syn:.2f}x" if syn is not None else "not run"
+    ratio = fit["auto_matmul_ratio"]
+    why = f"matmul ratio {ratio:.2f}, {fit['auto_source']}" if ratio else fit["auto_source"]
+    print(
+        f"fit ({fit['preset']} preset, {fit['dataset']}, {fit['rounds']} rounds): bf16/f32 "
+        f"{fit['bf16_over_f32']:.2f}x (synthetic {fit['synthetic_case']}: {syn_text}); auto chose "
+        f"{fit['auto_dtype']} ({why}): auto / max(f32, bf16) = {fit['auto_over_best']:.2f}"
+    )
 
 
 def bench_pinned(names: list[str], seconds: float) -> list[dict[str, Any]]:
@@ -249,7 +337,7 @@ def print_jobs(jobs: dict[str, Any]) -> None:
 def store_entry(path: Path, key: str, entry: dict[str, Any]) -> None:
     """Set one entry (with the load record) of the results JSON, keeping the others."""
     report = json.loads(path.read_text()) if path.exists() else {}
-    report[key] = {**entry, **load_record()}
+    report[key] = {**entry, **load_record(), "machine": machine_record()}
     path.write_text(json.dumps(report, indent=2))
     print(f"\nwrote the {key} entry of {path}")
     refresh_machine_rates(path)
@@ -317,7 +405,10 @@ def bench_learning(steps: int, seeds: int, episodes: int, jobs: int) -> dict[str
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
-        "--only", nargs="*", choices=sorted(CASES), help="cases to run (default: all default cases)"
+        "--only",
+        nargs="*",
+        choices=[*sorted(CASES), FIT_CASE],
+        help=f"cases to run (default: {' '.join(DEFAULT)})",
     )
     ap.add_argument("--seconds", type=float, default=20.0, help="timed seconds per case and dtype")
     ap.add_argument(
@@ -344,6 +435,17 @@ def main() -> None:
         "--jobs-only",
         action="store_true",
         help="only the --jobs measurement, stored into the existing JSON's 'jobs' entry",
+    )
+    ap.add_argument(
+        "--fit-only",
+        action="store_true",
+        help=f"only the {FIT_CASE!r} case, stored into the existing JSON's 'fit' entry",
+    )
+    ap.add_argument(
+        "--fit-preset",
+        choices=sorted(FIT_SYNTHETIC),
+        default="small",
+        help=f"preset of the {FIT_CASE!r} case (LAEO on {FIT_DATASET} via laeo_algo.fit)",
     )
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument(
@@ -379,9 +481,25 @@ def main() -> None:
         key = "jobs" if args.jobs_dtype == "float32" else f"jobs_{args.jobs_dtype}"
         store_entry(args.out, key, jobs)
         return
+    if args.fit_only:
+        fit = bench_fit(args.fit_preset, args.seconds)
+        stored = json.loads(args.out.read_text()) if args.out.exists() else {}
+        fit["synthetic_bf16_over_f32"] = synthetic_ratio(
+            stored.get("cases") or [], fit["synthetic_case"]
+        )
+        fit["synthetic_from"] = "the stored cases of this file"
+        print_fit(fit)
+        # One entry per preset: the small one is "fit" (as in the default run), others fit_NAME.
+        store_entry(
+            args.out, "fit" if args.fit_preset == "small" else f"fit_{args.fit_preset}", fit
+        )
+        return
     peaks = {dt: matmul_peak(dt) for dt in DTYPES}
     rows = []
-    for name in args.only or DEFAULT:
+    names = args.only or DEFAULT
+    for name in names:
+        if name == FIT_CASE:
+            continue
         rows.extend(bench_case(name, args.seconds))
         for r in rows[-2:]:
             print(
@@ -393,6 +511,10 @@ def main() -> None:
         peaks[dt] = max(peaks[dt], matmul_peak(dt))
     for r in rows:
         r["fraction_of_peak"] = r["gflop_per_s"] / peaks[r["dtype"]]
+    fit = bench_fit(args.fit_preset, args.seconds) if FIT_CASE in names else None
+    if fit is not None:
+        fit["synthetic_bf16_over_f32"] = synthetic_ratio(rows, fit["synthetic_case"])
+        fit["synthetic_from"] = "this run"
     jobs = None if args.no_jobs else bench_jobs(args.jobs_steps, dtype=args.jobs_dtype)
     print(
         f"\nmatmul peaks (2048^3, best of runs): f32 {peaks['float32']:.0f} GFLOP/s, "
@@ -411,6 +533,8 @@ def main() -> None:
             f"{r['speedup_vs_float32']:>6.2f} {r['gflop_per_step']:>11.2f} "
             f"{r['gflop_per_s']:>8.1f} {100 * r['fraction_of_peak']:>6.1f}% {r['compile_s']:>9.1f}"
         )
+    if fit is not None:
+        print_fit(fit)
     if jobs:
         print_jobs(jobs)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -421,8 +545,10 @@ def main() -> None:
         "jax": jax.__version__,
         "platform": platform.platform(),
         **load_record(),
+        "machine": machine_record(peaks),
         "cases": rows,
         "jobs": jobs,
+        **({"fit": fit} if fit is not None else {}),
     }
     args.out.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {args.out}")
