@@ -174,8 +174,8 @@ def ray_plan(
         lines.append(
             "  GPU rates are not measured yet (no GPU run has happened): the GPU-hours are "
             "unknown; a GPU runs these faster than the 2-core CPU hours above. Measure the "
-            "rate on a GPU node first: python benchmarks/bench_train.py --only paper-state "
-            "paper-image-xla"
+            "rate on a GPU node first: bash benchmarks/device_check.sh --out DIR (or python "
+            "benchmarks/bench_train.py --only paper-state paper-image-xla)"
         )
     for n in cluster_sizes:
         slots = int(n // per_task) if per_task > 0 else len(task_seconds)
