@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+import importlib
+from pathlib import Path
+from types import ModuleType
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 from laeo_data.dataset import Dataset, SuccessExamples, concat_episodes
+
+#: The benchmark scripts' folder (they import their siblings by plain module name).
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def import_benchmark(name: str) -> ModuleType:
+    """The script ``benchmarks/NAME.py`` imported as it sees its siblings (``benchmarks/`` on
+    ``sys.path`` while it imports)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(BENCHMARKS))
+        return importlib.import_module(name)
+
 
 #: Tiny networks and batches for fast tests; each method takes the fields its config has.
 TINY_OVERRIDES: dict[str, Any] = {

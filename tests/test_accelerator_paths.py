@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from algo_helpers import import_benchmark
 from jax.flatten_util import ravel_pytree
 
 from laeo_algo import networks
@@ -76,25 +77,10 @@ def test_jax_pin_equals_cuda_extra_pin_and_installed_jax() -> None:
 
 
 # --------------------------------------------------------------------------- helpers
-def synthetic_data(is_image: bool, episodes: int = 12, horizon: int = 8) -> DeviceData:
-    """Random episodes (64x64x3 uint8 images or 25-d states, 4-d actions) on the device."""
-    rng = np.random.default_rng(0)
-    n_obs = episodes * (horizon + 1)
-    act_starts = np.arange(episodes, dtype=np.int32) * horizon
-    if is_image:
-        obs = rng.integers(0, 256, (n_obs, 64, 64, 3), dtype=np.uint8)
-        examples = rng.integers(0, 256, (6, 64, 64, 3), dtype=np.uint8)
-    else:
-        obs = rng.standard_normal((n_obs, 25), dtype=np.float32)
-        examples = rng.standard_normal((6, 25), dtype=np.float32)
-    return DeviceData(
-        obs=jnp.asarray(obs),
-        actions=jnp.asarray(rng.uniform(-1, 1, (episodes * horizon, 4)).astype(np.float32)),
-        lengths=jnp.full(episodes, horizon, jnp.int32),
-        obs_starts=jnp.asarray(act_starts + np.arange(episodes, dtype=np.int32)),
-        act_starts=jnp.asarray(act_starts),
-        examples=jnp.asarray(examples),
-    )
+def synthetic_data(is_image: bool) -> DeviceData:
+    """Random episodes (64x64x3 uint8 images or 25-d states, 4-d actions, 6 examples) on the
+    device: ``bench_train``'s synthetic data, small."""
+    return import_benchmark("bench_train").synthetic_data(is_image, episodes=12, horizon=8, n_ex=6)
 
 
 def paper_agents(data: DeviceData, batch: int = 4) -> tuple[LAEOAgent, LAEOAgent]:

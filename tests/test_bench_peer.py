@@ -4,7 +4,6 @@ benchmark runs end to end at tiny shapes."""
 
 from __future__ import annotations
 
-import importlib
 import json
 from functools import partial
 from pathlib import Path
@@ -14,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from algo_helpers import import_benchmark
 
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent
@@ -22,15 +22,11 @@ from laeo_algo.sampling import DeviceData
 
 pytestmark = pytest.mark.fast
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
 def bench() -> ModuleType:
     """``bench_peer`` imported as its script sees its siblings (benchmarks/ on sys.path)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.syspath_prepend(str(BENCHMARKS))
-        return importlib.import_module("bench_peer")
+    return import_benchmark("bench_peer")
 
 
 def walk_data(
