@@ -25,11 +25,9 @@ ratio is the median of the per-round ratios. State observations only (no image t
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import platform
-import subprocess
 import time
 from collections.abc import Callable
 from functools import partial
@@ -44,9 +42,11 @@ import optax
 import plain_jax_laeo as plain
 from bench_train import flops_per_step, synthetic_data
 from load_note import load_record
+from machine import machine_record
 
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent, LAEOConfig
+from laeo_algo.dtype_choice import cpu_model
 from laeo_algo.registry import get_config
 from laeo_algo.sampling import DeviceData
 from laeo_algo.train import run_steps
@@ -237,31 +237,6 @@ def bench_pair(
 
 def _batch_arrays(batch: Any) -> tuple[jax.Array, ...]:
     return batch.obs, batch.actions, batch.future
-
-
-def cpu_model() -> str:
-    """``lscpu``'s "Model name" (``platform.processor()`` where lscpu is missing)."""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or "unknown"
-    for line in out.splitlines():
-        if line.startswith("Model name:"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
-
-
-def machine_record() -> dict[str, Any] | None:
-    """The machine record of ``benchmarks/load_note.py`` or ``benchmarks/machine.py``
-    (``machine_record()``), where one of them has it; None otherwise."""
-    for module in ("load_note", "machine"):
-        try:
-            fn = getattr(importlib.import_module(module), "machine_record", None)
-        except ImportError:
-            continue
-        if callable(fn):
-            return fn()
-    return None
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
