@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 from laeo_algo.dtype_choice import cpu_features, cpu_model
+from laeo_algo.parallel import available_cores
 
 DTYPES = ("float32", "bfloat16")
 
@@ -61,15 +62,11 @@ def machine_record(
         peaks, how = {"float32": f32, "bfloat16": bf16}, f"{n}^3, best of {seconds:g} s each"
     else:
         how = "measured by the benchmark itself"
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
     return {
         "cpu_model": cpu_model(),
         "cpu_matmul_flags": cpu_features(),
         "cpu_count": os.cpu_count(),
-        "usable_cores": cores,
+        "usable_cores": len(available_cores()),
         "jax_backend": jax.default_backend(),
         "jax_device": str(jax.devices()[0]),
         "device_kind": jax.devices()[0].device_kind,

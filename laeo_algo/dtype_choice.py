@@ -37,6 +37,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
+from laeo_algo.parallel import available_cores
 from laeo_data import fileio
 
 #: What a config's ``compute_dtype`` may say: ``"auto"`` or a concrete dtype.
@@ -143,7 +144,7 @@ def machine_key(rows: int, width: int) -> str:
     # ratio than a process on every core.
     return (
         f"{jax.default_backend()}|{device.device_kind}|{cpu_model()} [{cpu_features()}]"
-        f"|{_cores()} cores"
+        f"|{len(available_cores())} cores"
         f"|jax {jax.__version__}|{rows}x{width}x{width}"
     )
 
@@ -259,13 +260,6 @@ def _load() -> float | None:
         return round(os.getloadavg()[0], 2)
     except OSError:
         return None
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def machine_busy() -> str | None:

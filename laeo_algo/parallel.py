@@ -58,7 +58,7 @@ def available_cores() -> list[int]:
     """The CPU cores this process may run on (its affinity mask), sorted."""
     try:
         return sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
+    except (AttributeError, OSError):  # not Linux, or the mask cannot be read
         return list(range(os.cpu_count() or 1))
 
 
