@@ -19,6 +19,9 @@ from laeo_algo.experiments.specs import EXPERIMENTS, SCALES, Scale, policy_kind
 from laeo_algo.parallel import effective_jobs
 from laeo_data.format import content_hash
 
+#: The cluster sizes (GPUs, or CPUs) a Ray plan gives the wall time for by default.
+CLUSTER_SIZES = (1, 8, 32)
+
 
 def plan(
     names: list[str] | None = None,
@@ -148,7 +151,7 @@ def ray_plan(
     task_seconds: list[float],
     build_seconds: float,
     rates: MachineRates,
-    cluster_sizes: Sequence[int] = (1, 8, 32),
+    cluster_sizes: Sequence[int] = CLUSTER_SIZES,
     *,
     max_in_flight: int | None = None,
 ) -> list[str]:
@@ -212,8 +215,5 @@ def _minutes(seconds: float) -> str:
         return f"{seconds / 3600:.1f} h"
     return f"{seconds / 86400:,.0f} days"
 
-
-#: The cluster sizes (GPUs, or CPUs) a Ray plan gives the wall time for by default.
-CLUSTER_SIZES = (1, 8, 32)
 
 __all__ = ["CLUSTER_SIZES", "plan", "ray_plan"]
