@@ -154,12 +154,13 @@ def _reproduce(args: argparse.Namespace) -> None:
     if args.workers is not None and not (args.plan and args.backend == "ray"):
         raise UsageError("--workers sizes the cluster of a plan: use it with --plan --backend ray")
     if args.backend == "ray" and not args.plan:  # the plan needs no Ray: size a cluster first
+        from laeo_data.ray_backend import _require_ray
+
         try:
-            import ray  # noqa: F401
-        except ImportError:
+            _require_ray()
+        except ImportError as err:
             raise UsageError(
-                "--backend ray needs Ray: pip install 'laeo[ray]' (the same laeo version on "
-                "every node of the cluster)"
+                f"--backend ray: {err}, with the same laeo version on every node of the cluster"
             ) from None
     out = results_out(args)
     names = list(EXPERIMENTS) if "all" in args.experiments else args.experiments
