@@ -8,11 +8,16 @@ where bf16 matmuls are faster, as on every recent GPU) runs the conv torso as
 (xla + bf16) on the CPU and compare it with the CPU program (im2col + f32) from identical
 parameters and inputs. Also here: the jax pin and the ``cuda`` extra's pin stay equal.
 
-Tolerances. bf16 keeps 8 significant bits (relative rounding 2^-9 = 0.2% per operand); after
+Tolerances. bf16 keeps 8 significant bits (unit roundoff 2^-8 = 0.4% per operand); after
 the torso's three convolutions and the heads' three matmuls the errors add up to ~1% of a
 layer's spread. Deviations are measured as ``max |gpu - cpu| / std(cpu)`` over a tensor
-(measured on this CPU, batch 4: critic scores 2.2% images / 0.7% states, actor mean and std
-1.3-2.7% images / 0.9% states); the bounds below leave 2-3x margin.
+(batch 4: torso features 2.7%, critic scores 2.2% images / 0.7% states, actor mean and std
+1.3-2.7% images / 0.9% states); the bounds below leave 2-3x margin. Every number below was
+measured identically (to 3-4 significant digits) on three CPU paths: an AMD EPYC with AVX2
+only, an AMD EPYC with avx512_bf16 (native), and the same machine under
+``XLA_FLAGS=--xla_cpu_max_isa=AVX2``. That is expected: the deviation is bf16's rounding of the
+operands (round to nearest even of the same f32 values, on every CPU); the CPU changes only the
+order of the f32 accumulation, which moves these outputs by ~1e-6 of their spread.
 """
 
 from __future__ import annotations
@@ -40,15 +45,17 @@ pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: max |gpu - cpu| / std(cpu) of forward outputs (measured: 2.7% images, 0.9% states).
+#: max |gpu - cpu| / std(cpu) of forward outputs (measured on the three CPU paths of the module
+#: docstring: 2.7% images, 0.9% states).
 FORWARD_TOL = {"image": 0.06, "state": 0.03}
-#: Losses and metrics after one update: |gpu - cpu| <= rel * |cpu| + abs (measured: critic and
-#: actor losses within 0.07%, logits within 1.3e-3 of values near 0).
+#: Losses and metrics after one update: |gpu - cpu| <= rel * |cpu| + abs (measured on the three
+#: CPU paths: critic and actor losses within 0.07%, logits within 1.5e-3 of values near 0).
 LOSS_RTOL, LOSS_ATOL = 0.01, 5e-3
 #: Adam's first moment after one step is (1 - b1) * gradient: its RMS deviation relative to the
-#: CPU gradient's RMS, per network (measured: critic 2.7% states / 5.1% images, actor 7.1% /
-#: 8.7%); and the fraction of parameters whose first Adam step (+-lr * sign(gradient)) goes the
-#: same way (measured 99.1-99.8%: the rest are gradients near zero whose sign bf16 flips).
+#: CPU gradient's RMS, per network (measured on the three CPU paths: critic 2.7% states / 5.1%
+#: images, actor 7.1% / 8.7%); and the fraction of parameters whose first Adam step
+#: (+-lr * sign(gradient)) goes the same way (measured 99.1-99.8%: the rest are gradients near
+#: zero whose sign bf16 flips).
 GRAD_RMS_TOL = 0.2
 SIGN_AGREEMENT_MIN = 0.97
 

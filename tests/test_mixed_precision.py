@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numerics import BF16_UNIT_ROUNDOFF, assert_within, gamma
 
 from laeo_algo.agents.base import DataSpec
 from laeo_algo.agents.laeo import LAEOAgent, nce_logits
@@ -17,12 +18,26 @@ from laeo_algo.sampling import sample_batch
 pytestmark = pytest.mark.fast  # lane: fast, except the tests marked slow
 
 
-# bf16 keeps 8 significant bits (relative rounding 2^-9 = 0.2%). Through the small critic (3
-# layers of 256 units, after a 2-layer conv torso for images) the NCE logits of a fixed batch stay within these fractions of the f32
-# logits' standard deviation: the largest deviation, and the root-mean-square one (measured:
-# max 3.7% / RMS 0.6% for states, RMS 1.0% for images).
+# bf16 keeps 8 significant bits (unit roundoff 2^-8 = 0.4%). Through the small critic (3 layers
+# of 256 units, after a 2-layer conv torso for images) the NCE logits of a fixed batch stay
+# within these fractions of the f32 logits' standard deviation: the largest deviation, and the
+# root-mean-square one. Measured max 3.7% / RMS 0.6% for states, max 2.5% / RMS 0.7-1.0% for
+# images, the same to 4 digits on an AMD EPYC with AVX2 only, on one with avx512_bf16 and on
+# that one under XLA_FLAGS=--xla_cpu_max_isa=AVX2: the deviation is the rounding of the operands
+# to bf16 (round to nearest even, the same on every CPU); what the CPU changes, the order of
+# the f32 accumulation, moves the logits by ~1e-6 of their spread, four orders below.
 LOGIT_MAX_TOL = 0.05
 LOGIT_RMS_TOL = 0.02
+
+
+def _bf16_product_bound(magnitude: np.ndarray, terms: int, *, f32_reference: bool) -> np.ndarray:
+    """Per element of a bf16-operand, f32-accumulated product of ``terms`` terms whose
+    ``sum |x_i w_i|`` is ``magnitude``: both operands rounded (``(1 + u)^2 - 1``; their
+    product is exact in f32, 8 + 8 significant bits), then summed in any order (``gamma``).
+    ``f32_reference``: compared with an f32 product (its own ``gamma``), not the exact one."""
+    u = BF16_UNIT_ROUNDOFF
+    rel = (1 + u) ** 2 - 1 + gamma(terms + 1) * (2 if f32_reference else 1)
+    return rel * np.asarray(magnitude, np.float64)
 
 
 def _relerr(a: jax.Array, b: jax.Array) -> float:
@@ -50,17 +65,24 @@ def test_bf16_matmul_forward_and_gradients_close_to_f32() -> None:
     def loss(dt: str):
         return lambda x, w: jnp.sum(matmul(x, w, dt) * g)
 
+    x64, w64, g64 = (np.asarray(a, np.float64) for a in (x, w, g))
     y16 = matmul(x, w, "bfloat16")
     assert y16.dtype == jnp.float32
-    assert _relerr(y16, x @ w) < 0.02
+    bound = _bf16_product_bound(np.abs(x64) @ np.abs(w64), 48, f32_reference=False)
+    assert_within(y16, x64 @ w64, bound, "bf16 forward vs exact")
+    assert not np.array_equal(y16, x @ w)  # bf16 really ran
     dx16, dw16 = jax.grad(loss("bfloat16"), (0, 1))(x, w)
-    dx32, dw32 = jax.grad(loss("float32"), (0, 1))(x, w)
     assert dx16.dtype == dw16.dtype == jnp.float32
-    assert _relerr(dx16, dx32) < 0.02 and _relerr(dw16, dw32) < 0.02
-    # The custom backward is the exact bf16 product of rounded operands (f32 accumulation).
-    xb, wb, gb = (a.astype(jnp.bfloat16).astype(jnp.float32) for a in (x, w, g))
-    np.testing.assert_allclose(dw16, xb.T @ gb, rtol=1e-5, atol=1e-4)
-    np.testing.assert_allclose(dx16, gb @ wb.T, rtol=1e-5, atol=1e-4)
+    # The backward GEMMs round the cotangent g and the other operand to bf16 too.
+    dx_bound = _bf16_product_bound(np.abs(g64) @ np.abs(w64).T, 32, f32_reference=False)
+    dw_bound = _bf16_product_bound(np.abs(x64).T @ np.abs(g64), 64, f32_reference=False)
+    assert_within(dx16, g64 @ w64.T, dx_bound, "bf16 dx vs exact")
+    assert_within(dw16, x64.T @ g64, dw_bound, "bf16 dw vs exact")
+    # The custom backward is the f32 product of the rounded operands: the same terms, exact
+    # products, so the two sums differ only by their order (2 gamma_n of sum |terms|).
+    xb, wb, gb = (np.asarray(a.astype(jnp.bfloat16), np.float64) for a in (x, w, g))
+    assert_within(dw16, xb.T @ gb, 2 * gamma(64) * (np.abs(xb).T @ np.abs(gb)), "dw, same terms")
+    assert_within(dx16, gb @ wb.T, 2 * gamma(32) * (np.abs(gb) @ np.abs(wb).T), "dx, same terms")
 
 
 @pytest.mark.slow
@@ -69,9 +91,21 @@ def test_bf16_matmul_under_vmap_and_leading_dims() -> None:
     w = jax.random.normal(jax.random.PRNGKey(1), (2, 8, 4))
     y = jax.vmap(lambda a, b: matmul(a, b, "bfloat16"))(x, w)
     assert y.shape == (2, 3, 5, 4)
-    assert _relerr(y, jnp.einsum("hijk,hkl->hijl", x, w)) < 0.02
+    x64, w64 = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    magnitude = np.einsum("hijk,hkl->hijl", np.abs(x64), np.abs(w64))
+    assert_within(
+        y,
+        np.einsum("hijk,hkl->hijl", x64, w64),
+        _bf16_product_bound(magnitude, 8, f32_reference=False),
+        "vmapped bf16 product",
+    )
     gw = jax.grad(lambda w: jnp.sum(jax.vmap(lambda a, b: matmul(a, b, "bfloat16"))(x, w)))(w)
-    assert _relerr(gw, jax.grad(lambda w: jnp.sum(jnp.einsum("hijk,hkl->hijl", x, w)))(w)) < 0.02
+    # d sum / dw[h, k, l] = sum_ij x[h, i, j, k]: 15 terms of |x| (the cotangent, 1, is exact)
+    want = np.broadcast_to(x64.sum((1, 2))[..., None], w.shape)
+    bound = _bf16_product_bound(
+        np.broadcast_to(np.abs(x64).sum((1, 2))[..., None], w.shape), 15, f32_reference=False
+    )
+    assert_within(gw, want, bound, "vmapped bf16 gradient")
 
 
 @pytest.mark.slow
@@ -82,7 +116,11 @@ def test_bf16_im2col_conv_close_to_f32() -> None:
     y32 = conv_im2col(x, k, b, 2)
     y16 = conv_im2col(x, k, b, 2, "bfloat16")
     assert y16.dtype == jnp.float32 and y16.shape == y32.shape
-    assert _relerr(y16, y32) < 0.02
+    # im2col is one product of 4 * 4 * 3 = 48 terms per output; sum |x_i k_i| is the same
+    # convolution of |x| and |k| (in f32: its own relative error, gamma_49, is negligible here).
+    magnitude = np.asarray(conv_im2col(jnp.abs(x), jnp.abs(k), b, 2), np.float64) * (1 + gamma(49))
+    assert_within(y16, y32, _bf16_product_bound(magnitude, 48, f32_reference=True), "bf16 conv")
+    assert not np.array_equal(y16, y32)  # bf16 really ran
 
 
 def _logits_and_update(dtype: str, is_image: bool):

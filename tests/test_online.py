@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numerics import F16_UNIT_ROUNDOFF, assert_within, npz_actor_tolerance
 
 from laeo_algo import cli as algo_cli
 from laeo_algo.agents.base import DataSpec
@@ -279,8 +280,9 @@ def test_numpy_policy_matches_the_jax_actor(tmp_path, preset):
     want = np.asarray(agent.act(params, jnp.asarray(norm(obs))))
     got = policy.act(obs)
     assert got.dtype == np.float32 and got.shape == (64, 4)
-    np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(policy(obs[0]), want[0], atol=1e-5, rtol=0)  # one state
+    tolerance = npz_actor_tolerance(policy, obs)  # float32 rounding, any summation order
+    assert_within(got, want, tolerance, "numpy vs JAX actor")
+    assert_within(policy(obs[0]), want[0], tolerance[0], "one state")
 
 
 def test_float16_policy_file_and_bad_files(tmp_path):
@@ -289,7 +291,9 @@ def test_float16_policy_file_and_bad_files(tmp_path):
         assert z["out_kernel"].dtype == np.float16 and z["obs_mean"].dtype == np.float32
     obs = rng.normal(size=(8, 7)).astype(np.float32)
     want = np.asarray(agent.act(params, jnp.asarray(norm(obs))))
-    np.testing.assert_allclose(NpzPolicy.load(path).act(obs), want, atol=5e-2)
+    policy = NpzPolicy.load(path)  # its weights rounded to float16, the JAX actor's not
+    tolerance = npz_actor_tolerance(policy, obs, weight_error=F16_UNIT_ROUNDOFF)
+    assert_within(policy.act(obs), want, tolerance, "float16 file vs float32 JAX actor")
     with pytest.raises(PolicyFileError, match="no such policy file"):
         NpzPolicy.load(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
@@ -561,4 +565,4 @@ def test_every_shipped_actor_matches_the_jax_actor():
         want = np.asarray(agent.act(params, jnp.asarray(norm(obs))))
         # a per-reset actor acts on the goal it is given: here its file's reference goal
         got = policy.act(obs, goal=policy.goal) if policy.per_reset else policy.act(obs)
-        np.testing.assert_allclose(got, want, atol=1e-5, rtol=0, err_msg=str(path))
+        assert_within(got, want, npz_actor_tolerance(policy, obs, policy.goal), str(path))

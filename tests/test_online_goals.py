@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numerics import assert_within, npz_actor_tolerance
 
 import laeo_data
 from laeo_algo.agents.base import DataSpec
@@ -159,8 +160,9 @@ def test_per_reset_npz_forward_matches_the_jax_actor_with_each_rows_goal(tmp_pat
         return agent.act_with_goals(params, o[None], g[None])[0]
 
     want = np.asarray(jax.vmap(one)(jnp.asarray(norm(obs)), jnp.asarray(norm(goals))))
-    np.testing.assert_allclose(policy.act(obs, goals), want, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(policy.act(obs[3], goals[3]), want[3], atol=1e-5, rtol=0)
+    tolerance = npz_actor_tolerance(policy, obs, goals)  # float32 rounding, any summation order
+    assert_within(policy.act(obs, goals), want, tolerance, "numpy vs JAX actor")
+    assert_within(policy.act(obs[3], goals[3]), want[3], tolerance[3], "one state")
     with pytest.raises(ValueError, match="goal is per reset: pass goal="):
         policy.act(obs)
     # the goal mode decides nothing else: the same weights on a fixed goal act as before
@@ -221,7 +223,8 @@ def test_policy_behaviour_acts_on_each_episodes_expert_goal(tmp_path, env):
         # noise-free: every action is the mode action on this episode's goal (float64 forward)
         want = model.actor(ep["policy_params"], goal)(obs)
         np.testing.assert_array_equal(ep["actions"], np.clip(want, -1, 1))
-        np.testing.assert_allclose(ep["actions"], policy.act(obs, goal), atol=1e-5)
+        tolerance = npz_actor_tolerance(policy, obs, goal)  # float64 vs float32 forward
+        assert_within(ep["actions"], policy.act(obs, goal), tolerance, "recorded vs float32")
     assert len(seen_x) >= 2, "the episodes should cover several X positions"
 
 

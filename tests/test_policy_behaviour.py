@@ -9,6 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from numerics import assert_within, npz_actor_tolerance
 
 import laeo_data
 from laeo_data import build as builder
@@ -117,9 +118,9 @@ def test_build_rolls_out_each_episodes_checkpoint_exactly(run_dir, tmp_path):
             which = int(split.policy_params[e, 3])
             actor = NpzPolicy.load(model.checkpoints[which].path)
             # noise-free: every recorded action is the checkpoint's mode action (clipped)
-            np.testing.assert_allclose(
-                ep["actions"], np.clip(actor.act(ep["observations"][:-1]), -1, 1), atol=1e-5
-            )
+            obs = ep["observations"][:-1]
+            tolerance = npz_actor_tolerance(actor, obs)  # float64 vs float32 forward
+            assert_within(ep["actions"], np.clip(actor.act(obs), -1, 1), tolerance, "actions")
     actors = data.metadata["behaviour_actors_sha256"]
     assert sorted(actors) == [f"env{s:09d}.npz" for s in (0, 1000, 2000)]
     again = builder.build(recipe, root=tmp_path / "again", progress=False, workers=2)
@@ -133,9 +134,8 @@ def test_actor_forward_is_float32_rounding_of_float64(run_dir):
     obs = np.random.default_rng(1).normal(
         size=(32, NpzPolicy.load(model.checkpoints[0].path).obs_dim)
     )
-    np.testing.assert_allclose(
-        act(obs), NpzPolicy.load(model.checkpoints[0].path).act(obs), atol=1e-5
-    )
+    policy = NpzPolicy.load(model.checkpoints[0].path)
+    assert_within(act(obs), policy.act(obs), npz_actor_tolerance(policy, obs), "float64 vs 32")
     assert act(obs).dtype == np.float32
 
 

@@ -1,0 +1,78 @@
+"""The suite's rounding bounds (tests/numerics.py): they hold for float32 forwards summed in
+different orders, and they are tight enough that a wrong forward pass fails them."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from numerics import assert_within, gamma, mlp_error_bound, mlp_exact, tanh_mlp_tolerance
+
+pytestmark = pytest.mark.fast
+
+
+def _mlp(rng: np.random.Generator, sizes: tuple[int, ...]):
+    kernels = [rng.normal(size=(a, b)) / np.sqrt(a) * 2 for a, b in itertools.pairwise(sizes)]
+    biases = [rng.normal(size=b) * 0.1 for b in sizes[1:]]
+    return [k.astype(np.float32) for k in kernels], [b.astype(np.float32) for b in biases]
+
+
+def _forward_f32(x, kernels, biases, order: str, squash: bool = True) -> np.ndarray:
+    """tanh (``squash``) of the MLP in float32, each dot product summed forwards, backwards or
+    pairwise."""
+    h = x.astype(np.float32)
+    for i, (k, b) in enumerate(zip(kernels, biases, strict=True)):
+        terms = h[:, :, None] * k[None]  # (batch, in, out), exact products rounded once
+        if order == "forward":
+            out = np.zeros((h.shape[0], k.shape[1]), np.float32)
+            for j in range(k.shape[0]):
+                out = out + terms[:, j]
+        elif order == "backward":
+            out = np.zeros((h.shape[0], k.shape[1]), np.float32)
+            for j in reversed(range(k.shape[0])):
+                out = out + terms[:, j]
+        else:
+            out = terms.sum(axis=1, dtype=np.float32)  # numpy's pairwise summation
+        h = out + b
+        if i < len(kernels) - 1:
+            h = np.maximum(h, np.float32(0))
+    return np.tanh(h) if squash else h
+
+
+def test_gamma_is_highams_bound() -> None:
+    assert gamma(1) == pytest.approx(2.0**-24, rel=1e-6)
+    assert gamma(256) > 256 * 2.0**-24
+    with pytest.raises(ValueError):
+        gamma(2**25)
+
+
+def test_bound_holds_for_every_summation_order() -> None:
+    rng = np.random.default_rng(0)
+    kernels, biases = _mlp(rng, (12, 64, 64, 3))
+    x = rng.normal(size=(32, 12)).astype(np.float32) * 3
+    outs = {o: _forward_f32(x, kernels, biases, o) for o in ("forward", "backward", "pairwise")}
+    tol = tanh_mlp_tolerance(x, kernels, biases)
+    assert not np.array_equal(outs["forward"], outs["backward"])  # the orders really differ
+    for a in outs.values():
+        for b in outs.values():
+            assert_within(a, b, tol, "two summation orders")
+    # each order's pre-activation is within one side's bound of the exact one
+    exact, bound = mlp_exact(x, kernels, biases), mlp_error_bound(x, kernels, biases)
+    for order in ("forward", "backward", "pairwise"):
+        assert_within(_forward_f32(x, kernels, biases, order, squash=False), exact, bound, order)
+
+
+def test_a_wrong_forward_fails_the_bound() -> None:
+    rng = np.random.default_rng(1)
+    kernels, biases = _mlp(rng, (12, 64, 64, 3))
+    x = rng.normal(size=(32, 12)).astype(np.float32)
+    right = _forward_f32(x, kernels, biases, "pairwise")
+    tol = tanh_mlp_tolerance(x, kernels, biases)
+    shifted = _forward_f32(x + np.float32(0.05), kernels, biases, "pairwise")  # a wrong mean
+    with pytest.raises(AssertionError, match="beyond the rounding bound"):
+        assert_within(shifted, right, tol, "shifted input")
+    wrong_bias = [b.copy() for b in biases]
+    wrong_bias[-1][0] += np.float32(0.01)
+    with pytest.raises(AssertionError, match="beyond the rounding bound"):
+        assert_within(_forward_f32(x, kernels, wrong_bias, "pairwise"), right, tol, "bias")
