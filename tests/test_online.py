@@ -426,6 +426,25 @@ def test_tiny_online_run_writes_curve_and_actors_and_resumes_bit_for_bit(tmp_pat
     late = ship_run(tmp_path / "a", tmp_path / "late", progress=False, picture=False, since=200)
     assert [p["env_steps"] for p in late["points"]] == [200, 400]
     assert late["env_steps"] == 400 and len(late["trainer_points"]) == 3
+    # Adding a rerun's actors to a shipped run: the union, byte-identical where both hold one.
+    grow = tmp_path / "grow"
+    ship_run(tmp_path / "a", grow, progress=False, picture=False, until=200)
+    grown = ship_run(tmp_path / "a", grow, progress=False, picture=False, since=200, add=True)
+    assert [p["env_steps"] for p in grown["points"]] == [0, 200, 400]
+    assert [p["sha256"] for p in grown["points"]] == [p["sha256"] for p in doc["points"]]
+    assert all(sha256_file(grow / p["policy"]) == p["sha256"] for p in grown["points"])
+    assert grown["added"][0]["env_steps"] == [200, 400] and grown["env_steps"] == 400
+    with pytest.raises(ValueError, match="no shipped run to add to"):
+        ship_run(tmp_path / "a", tmp_path / "fresh", progress=False, add=True)
+    tampered = json.loads((grow / "curve.json").read_text())
+    tampered["points"][1]["sha256"] = "0" * 64
+    (grow / "curve.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match="differs from the one shipped"):
+        ship_run(tmp_path / "a", grow, progress=False, picture=False, since=200, add=True)
+    tampered["seed"] = 5
+    (grow / "curve.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match="shipped from another run"):
+        ship_run(tmp_path / "a", grow, progress=False, picture=False, add=True)
     with pytest.raises(ValueError, match="no evaluation point from 300 up to 350 env steps"):
         ship_run(tmp_path / "a", tmp_path / "none", progress=False, since=300, until=350)
     with pytest.raises(ValueError, match="not an online run folder"):

@@ -83,6 +83,12 @@ def add_online_parser(subparsers: Any, parents: Sequence[argparse.ArgumentParser
         metavar="ENV_STEPS",
         help="ship only the actors from this many env steps on (default: all)",
     )
+    ship.add_argument(
+        "--add",
+        action="store_true",
+        help="add these actors to the run already shipped at DEST (a rerun of the same run: "
+        "checkpoints both hold must be byte-identical)",
+    )
     ship.add_argument("--no-progress", action="store_true", help="no progress bar")
     ship.set_defaults(func=run_ship)
 
@@ -101,6 +107,7 @@ def run_ship(args: argparse.Namespace) -> None:
         progress=not args.no_progress,
         until=args.until,
         since=args.since,
+        add=args.add,
     )
     rates = ", ".join(f"{p['success_rate']:.0%}" for p in doc["points"])
     size = sum(f.stat().st_size for f in Path(args.dest).rglob("*") if f.is_file())
