@@ -129,7 +129,8 @@ def test_a_v3_policy_window_or_share_moved_fails_the_fingerprint(change):
 
 
 def test_an_expert_gain_moved_by_one_step_fails_the_fingerprint(monkeypatch):
-    recipe = recipes.get_recipe("fetch_push_hard")
+    # v2: the scripted expert drives every checkpoint (v3 rolls out trained actors instead)
+    recipe = recipes.get_recipe("fetch_push_hard", 2)
     fingerprint.clear_cache()
     monkeypatch.setitem(fetch.EXPERT, "gain", fetch.EXPERT["gain"] + 1.0)
     try:
