@@ -76,3 +76,35 @@ def test_a_wrong_forward_fails_the_bound() -> None:
     wrong_bias[-1][0] += np.float32(0.01)
     with pytest.raises(AssertionError, match="beyond the rounding bound"):
         assert_within(_forward_f32(x, kernels, wrong_bias, "pairwise"), right, tol, "bias")
+
+
+def test_tolerance_probe_records_the_share_of_each_tolerance_used(tmp_path) -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "numerics.py").write_text((root / "tests" / "numerics.py").read_text())
+    (tmp_path / "tests" / "test_probe_me.py").write_text(
+        "import numpy as np\n"
+        "from numerics import assert_within\n"
+        "def test_it():\n"
+        "    np.testing.assert_allclose(1.0 + 2e-7, 1.0, rtol=1e-6)\n"
+        "    assert_within(np.array([1.5]), np.array([1.0]), 2.0)\n"
+    )
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(root / "tools"),
+        "TOLPROBE_OUT": str(tmp_path / "t.json"),
+    }
+    subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "tolerance_probe", "-p", "no:cacheprovider",
+         "-n", "0", "-o", "addopts=", str(tmp_path / "tests")],
+        cwd=tmp_path, env=env, check=True, capture_output=True,
+    )  # fmt: skip
+    used = json.loads((tmp_path / "t.json.main").read_text())
+    assert used["test_probe_me.py:4"] == pytest.approx(0.2, rel=1e-3)
+    assert used["test_probe_me.py:5"] == pytest.approx(0.25)
