@@ -95,11 +95,8 @@ def test_tolerance_probe_records_the_share_of_each_tolerance_used(tmp_path) -> N
         "    np.testing.assert_allclose(1.0 + 2e-7, 1.0, rtol=1e-6)\n"
         "    assert_within(np.array([1.5]), np.array([1.0]), 2.0)\n"
     )
-    env = {
-        **os.environ,
-        "PYTHONPATH": str(root / "tools"),
-        "TOLPROBE_OUT": str(tmp_path / "t.json"),
-    }
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST")}  # not a worker
+    env.update(PYTHONPATH=str(root / "tools"), TOLPROBE_OUT=str(tmp_path / "t.json"))
     subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "tolerance_probe", "-p", "no:cacheprovider",
          "-n", "0", "-o", "addopts=", str(tmp_path / "tests")],
